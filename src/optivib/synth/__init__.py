@@ -1,8 +1,9 @@
 """Synthetic recordings with exact anti-aliasing and ground truth (for tests, demo and benchmarks)."""
 
-from ._render import (CheckerboardTarget, Rectangle, Scene, pixel_profile, render_rectangles, sinusoid,
-                      stationary)
+from ._render import (CheckerboardTarget, CircleTarget, Rectangle, Scene, pixel_profile, render_disc,
+                      render_rectangles, sinusoid, stationary)
 from ._truth import TRUTH_COLUMNS, write_ground_truth, write_npy, write_video
 
-__all__ = ["CheckerboardTarget", "Rectangle", "Scene", "pixel_profile", "render_rectangles", "sinusoid",
-           "stationary", "TRUTH_COLUMNS", "write_ground_truth", "write_npy", "write_video"]
+__all__ = ["CheckerboardTarget", "CircleTarget", "Rectangle", "Scene", "pixel_profile", "render_disc",
+           "render_rectangles", "sinusoid", "stationary", "TRUTH_COLUMNS", "write_ground_truth", "write_npy",
+           "write_video"]

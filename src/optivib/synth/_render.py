@@ -14,6 +14,39 @@ and a rectangle is the outer product of its x and y profiles.  (For ``s = 0``,
 supersampling, nearest-pixel or bilinear warp is involved, so sub-pixel
 motion is rendered exactly - the property the tracker tests rely on.
 
+Circular targets (:class:`CircleTarget`, a disc on a square plate) add a
+disc, which is not a sum of rectangles (:func:`render_disc`; a target adds
+such content through its ``add_to`` method, see :class:`Scene`).  Without
+blur a pixel's value is the exact area of the disc inside the pixel square:
+the signed area between the disc centre and a point ``(x, y)`` has a closed
+form through the antiderivative ``S(u) = (u sqrt(R^2 - u^2) + R^2 arcsin(u / R)) / 2``
+of the circle, and a pixel's area is inclusion-exclusion of four of them.
+With blur ``s > 0`` the blurred disc of radius ``R`` at distance ``rho`` from
+its centre is ``f(rho) = P(|Z| <= R)``, ``Z ~ N((rho, 0), s^2 I)``: the CDF of
+the noncentral chi-square with 2 degrees of freedom at ``R^2 / s^2`` with
+noncentrality ``rho^2 / s^2`` (Boost's, through ``scipy.special.chndtr`` or
+``scipy.stats.ncx2``), with ``f'(rho) = -(R / s^2) exp(-(R - rho)^2 / (2 s^2)) ive(1, R rho / s^2)``.
+
+* ``f`` and ``f'`` are tabulated once per ``(R, s)`` at steps ``s / 200`` and
+  interpolated by cubic Hermite polynomials (error
+  ``<= (s / 200)^4 max|f''''| / 384``, ~1e-12);
+* the pixel average is the tensor Gauss-Legendre quadrature of ``f`` over
+  the pixel square with ``n = ceil(3.5 + 1.6 / s)`` nodes per axis (below
+  ``s = 0.3`` the pixel is split into ``k x k`` squares, ``k = ceil(0.3 / s)``,
+  each with the rule of ``k s``): ~1e-11 of the contrast at ``s = 0.3``,
+  ~1e-12 and less from ``s = 0.8``;
+* only the pixels that meet the annulus ``|rho - R| < 8.6 s`` are
+  integrated: outside it ``f`` differs from 0 or 1 by less than
+  ``exp(-8.6^2 / 2) < 1e-16`` (the Rayleigh tail of ``|Z - (rho, 0)|``), so
+  the other pixels are set to exactly 0 or 1.
+
+The disc is thus exact to ~1e-11 of its contrast at any sub-pixel position,
+and smooth in the position (finite differences of it are meaningful).  Note
+that even an exact image of a sharp disc has an intensity centroid off the
+centre, by ~1e-4 px for a 30 px disc and up to ~1e-2 px for small ones
+(aliasing of the pixel grid, a property of the camera, not of the
+renderer); a blur of ``s >= 0.8`` px makes that < ~1e-8 px.
+
 Noise (Gaussian, grey levels), quantisation to 8/16 bit, illumination
 change (gain and offset over time) and global camera shake (a translation
 of the whole scene) are applied per frame from a seeded generator, so frame
@@ -22,17 +55,23 @@ of the whole scene) are applied per frame from a seeded generator, so frame
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
-from scipy.special import ndtr
+from scipy.special import ive, ndtr
+
+from .._errors import OptivibError
 
 __all__ = [
     "CheckerboardTarget",
+    "CircleTarget",
     "Rectangle",
     "Scene",
     "pixel_profile",
+    "render_disc",
     "render_rectangles",
     "sinusoid",
     "stationary",
@@ -105,6 +144,193 @@ def render_rectangles(image_shape: tuple[int, int], rects: Sequence[Rectangle], 
         px = pixel_profile(np.arange(j0, j1), xa, xb, blur_sigma_px)
         py = pixel_profile(np.arange(i0, i1), ya, yb, blur_sigma_px)
         img[i0:i1, j0:j1] += r.value * np.outer(py, px)
+    return img
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# discs
+
+#: half-width of the annulus around the circle that is integrated, in blur sigmas: beyond it the blurred disc
+#: is 0 or 1 to < exp(-8.6**2 / 2) = 9e-17 (Rayleigh tail of the distance of a 2-D Gaussian from its mean)
+_DISC_TAIL_SIGMAS = 8.6
+#: table step of the blurred-disc profile, in blur sigmas (cubic Hermite error <= (1/200)**4 * 3 / 384 < 1e-11)
+_DISC_TABLE_STEP_SIGMAS = 1.0 / 200.0
+#: points of the quadrature per chunk (bounds the temporaries to a few tens of MB for any disc)
+_DISC_CHUNK_POINTS = 1 << 19
+
+
+@functools.lru_cache(maxsize=1)
+def _ncx2_cdf_2dof() -> Callable[[float, np.ndarray], np.ndarray]:
+    """``(x, nc) -> P(chi'^2_2(nc) <= x)`` accurate to ~1e-15 (Boost's noncentral chi-square).
+
+    ``scipy.special.chndtr`` is Boost's from scipy 1.16; before, it was CDFLIB's series (~1e-7, and a
+    plateau at ``1 - 7e-5`` for large noncentrality, scipy gh-8712), while ``scipy.stats.ncx2`` has used
+    Boost since scipy 1.9 but costs ~1 s to import.  Probe the plateau to choose.
+    """
+    from scipy.special import chndtr
+
+    if 1.0 - float(chndtr(1500.0, 2.0, 1000.0)) < 1e-12:
+        return lambda x, nc: chndtr(x, 2.0, nc)
+    from scipy.stats import ncx2
+
+    return lambda x, nc: ncx2.cdf(x, 2.0, nc)
+
+
+@functools.lru_cache(maxsize=32)
+def _disc_table(radius_px: float, blur_sigma_px: float) -> tuple[float, float, tuple[np.ndarray, ...]]:
+    """Cubic Hermite table of the blurred disc ``f(rho)`` on ``[r0, R + 8.6 s + 1.5]``.
+
+    Returns ``(r0, 1 / step, (c0, c1, c2, c3))``: on interval ``i``,
+    ``f(r0 + (i + u) step) = c0[i] + c1[i] u + c2[i] u^2 + c3[i] u^3``, ``u in [0, 1]``.
+    """
+    R, s = float(radius_px), float(blur_sigma_px)
+    m = _DISC_TAIL_SIGMAS * s
+    r0 = max(0.0, R - m - 1.5)  # quadrature nodes of the band pixels lie within sqrt(2) of [R - m, R + m]
+    step = s * _DISC_TABLE_STEP_SIGMAS
+    n = int(math.ceil((R + m + 1.5 - r0) / step)) + 1
+    rho = r0 + step * np.arange(n)
+    f = _ncx2_cdf_2dof()((R / s) ** 2, (rho / s) ** 2)
+    df = -(R / s ** 2) * np.exp(-0.5 * ((R - rho) / s) ** 2) * ive(1, R * rho / s ** 2)
+    d0, d1, jump = step * df[:-1], step * df[1:], np.diff(f)
+    coef = tuple(np.ascontiguousarray(c) for c in (f[:-1], d0, 3.0 * jump - 2.0 * d0 - d1, d0 + d1 - 2.0 * jump))
+    for c in coef:
+        c.flags.writeable = False
+    return r0, 1.0 / step, coef
+
+
+@functools.lru_cache(maxsize=32)
+def _pixel_rule(blur_sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """1-D composite Gauss-Legendre rule on ``[-1/2, 1/2]`` for the blurred disc: ``(nodes, weights)``.
+
+    The pixel is split into ``k = ceil(0.3 / s)`` parts per axis (so each part is at most ``s / 0.3``
+    wide), each with ``ceil(3.5 + 1.6 / (k s))`` nodes: the tensor rule then integrates the blurred
+    disc over a pixel to ~1e-11 (1e-12 .. 1e-15 for s >= 0.5).
+    """
+    s = float(blur_sigma_px)
+    k = max(1, int(math.ceil(0.3 / s - 1e-9)))
+    n = int(math.ceil(3.5 + 1.6 / (k * s)))
+    x, w = np.polynomial.legendre.leggauss(n)
+    nodes = ((np.arange(k)[:, None] + 0.5 * (x[None, :] + 1.0)) / k - 0.5).ravel()
+    weights = np.tile(w / (2.0 * k), k)
+    nodes.flags.writeable = False
+    weights.flags.writeable = False
+    return nodes, weights
+
+
+def _disc_quadrant_area(x: np.ndarray, y: np.ndarray, R: float) -> np.ndarray:
+    """Signed area of the disc ``u^2 + v^2 <= R^2`` inside the box between ``(0, 0)`` and ``(x, y)``.
+
+    ``A(x, y) = int_0^x int_0^y [disc] dv du``; the disc is symmetric, so
+    ``A(x, y) = sign(x) sign(y) A(|x|, |y|)`` and the area of a box is
+    ``A(x1, y1) - A(x0, y1) - A(x1, y0) + A(x0, y0)``.
+    """
+    a = np.minimum(np.abs(x), R)
+    b = np.minimum(np.abs(y), R)
+    R2 = R * R
+    xc = np.sqrt(np.maximum(R2 - b * b, 0.0))  # where the circle crosses v = b
+
+    def S(u):  # int_0^u sqrt(R^2 - t^2) dt
+        return 0.5 * (u * np.sqrt(np.maximum(R2 - u * u, 0.0)) + R2 * np.arcsin(np.minimum(u / R, 1.0)))
+
+    area = np.where(a * a + b * b <= R2, a * b, xc * b + S(np.maximum(a, xc)) - S(xc))
+    return np.sign(x) * np.sign(y) * area
+
+
+def _disc_band_values(jj: np.ndarray, ii: np.ndarray, cx: float, cy: float, R: float, s: float) -> np.ndarray:
+    """Covered fraction of the pixels ``(ii, jj)`` (after blur) by the disc of radius ``R`` at ``(cx, cy)``."""
+    if s <= 0:
+        xl, xr = jj - 0.5 - cx, jj + 0.5 - cx
+        yt, yb = ii - 0.5 - cy, ii + 0.5 - cy
+        A = _disc_quadrant_area
+        cov = (A(xr, yb, R) - A(xl, yb, R)) - (A(xr, yt, R) - A(xl, yt, R))
+        return np.clip(cov, 0.0, 1.0)
+    nodes, weights = _pixel_rule(s)
+    r0, inv_step, (c0, c1, c2, c3) = _disc_table(R, s)
+    last = c0.size - 1
+    m = nodes.size
+    out = np.empty(jj.size)
+    chunk = max(1, _DISC_CHUNK_POINTS // (m * m))
+    for a in range(0, jj.size, chunk):
+        dx = (jj[a:a + chunk, None] - cx) + nodes  # (p, m) node coordinates relative to the centre
+        dy = (ii[a:a + chunk, None] - cy) + nodes
+        t = np.sqrt(dy[:, :, None] ** 2 + dx[:, None, :] ** 2)  # rho at the (p, m, m) nodes
+        t -= r0
+        t *= inv_step
+        i = t.astype(np.intp)  # t >= 0 (nodes of band pixels lie above r0)
+        np.clip(i, 0, last, out=i)
+        t -= i
+        f = c3[i]
+        f *= t
+        f += c2[i]
+        f *= t
+        f += c1[i]
+        f *= t
+        f += c0[i]
+        out[a:a + chunk] = (f @ weights) @ weights
+    return out
+
+
+def render_disc(image_shape: tuple[int, int], center_xy_px, diameter_px: float, value: float, *,
+                blur_sigma_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
+    """Add an exactly anti-aliased (and blurred) disc of ``value`` grey levels to a float64 image.
+
+    Parameters
+    ----------
+    image_shape : (int, int)
+        ``(height, width)``, px.
+    center_xy_px : (float, float)
+        Centre of the disc, px.
+    diameter_px : float
+        Diameter, px (> 0).
+    value : float
+        Grey levels added where the disc covers a pixel completely.
+    blur_sigma_px : float
+        Standard deviation of the Gaussian blur, px (0: none).
+    out : ndarray, optional
+        Image to add to (modified in place); default a new zero image.
+
+    Returns
+    -------
+    (height, width) ndarray
+        ``out`` plus ``value`` times the covered fraction of every pixel.
+
+    Notes
+    -----
+    See the module docstring: exact area for ``blur_sigma_px == 0``, else
+    the pixel average of the blurred disc to ~1e-11 of ``value``.
+
+    Examples
+    --------
+    >>> img = render_disc((12, 12), (5.3, 6.1), 7.0, 1.0)
+    >>> bool(abs(img.sum() - np.pi * 3.5 ** 2) < 1e-12), float(img[6, 5]), float(img[0, 0])
+    (True, 1.0, 0.0)
+    """
+    h, w = image_shape
+    img = np.zeros((h, w)) if out is None else out
+    R, s = 0.5 * float(diameter_px), float(blur_sigma_px)
+    if not (math.isfinite(R) and R > 0):
+        raise OptivibError(f"diameter_px {diameter_px!r}: expected a positive number of px")
+    if not (math.isfinite(s) and s >= 0):
+        raise OptivibError(f"blur_sigma_px {blur_sigma_px!r}: expected a standard deviation >= 0 px")
+    cx, cy = float(center_xy_px[0]), float(center_xy_px[1])
+    m = _DISC_TAIL_SIGMAS * s
+    reach = R + m + 1.0
+    j0, j1 = max(int(np.floor(cx - reach)), 0), min(int(np.ceil(cx + reach)) + 1, w)
+    i0, i1 = max(int(np.floor(cy - reach)), 0), min(int(np.ceil(cy + reach)) + 1, h)
+    if j0 >= j1 or i0 >= i1:
+        return img
+    dx = np.abs(np.arange(j0, j1) - cx)
+    dy = np.abs(np.arange(i0, i1) - cy)
+    # nearest and farthest point of each pixel square from the centre
+    near2 = np.maximum(dy - 0.5, 0.0)[:, None] ** 2 + np.maximum(dx - 0.5, 0.0)[None, :] ** 2
+    far2 = (dy + 0.5)[:, None] ** 2 + (dx + 0.5)[None, :] ** 2
+    inside = far2 <= (R - m) ** 2 if R > m else np.zeros(far2.shape, bool)
+    band = ~inside & (near2 < (R + m) ** 2)
+    block = inside.astype(float)
+    bi, bj = np.nonzero(band)
+    if bi.size:
+        block[bi, bj] = _disc_band_values((bj + j0).astype(float), (bi + i0).astype(float), cx, cy, R, s)
+    img[i0:i1, j0:j1] += float(value) * block
     return img
 
 
@@ -190,6 +416,83 @@ class CheckerboardTarget:
 
 
 @dataclass(frozen=True)
+class CircleTarget:
+    """A printed circular marker: a dark disc centred on a light square plate.
+
+    The target's position is the centre of the disc.  Its image is exact
+    (see :func:`render_disc`) at any sub-pixel position, with or without blur.
+
+    Attributes
+    ----------
+    center_xy_px : (float, float)
+        Reference position of the disc centre, px.
+    diameter_px : float
+        Diameter of the disc in the image, px.
+    dark : float
+        Grey level of the disc (``dark > light`` gives a bright disc).
+    light : float
+        Grey level of the plate.
+    plate_px : float or None
+        Side of the square plate centred on the disc, px, at least
+        ``diameter_px``; default (None) twice the diameter.
+    trajectory : callable
+        ``t_s -> dxy_px (n, 2)``, displacement from ``center_xy_px``.
+    name : str
+        Target name (the ``target`` column of ground-truth files).
+
+    Examples
+    --------
+    >>> tg = CircleTarget((40.2, 30.7), diameter_px=12.0)
+    >>> tg.plate_side_px, tg.inner_corners_px().tolist()
+    (24.0, [[40.2, 30.7]])
+    """
+
+    center_xy_px: tuple[float, float]
+    diameter_px: float = 20.0
+    dark: float = 30.0
+    light: float = 220.0
+    plate_px: float | None = None
+    trajectory: Trajectory = stationary
+    name: str = "circle"
+
+    def __post_init__(self):
+        d = float(self.diameter_px)
+        if not (math.isfinite(d) and d > 0):
+            raise OptivibError(f"diameter_px {self.diameter_px!r}: expected a positive number of px")
+        if self.plate_px is not None:
+            p = float(self.plate_px)
+            if not (math.isfinite(p) and p >= d):
+                raise OptivibError(f"plate_px {self.plate_px!r}: expected a plate side >= diameter_px ({d:g}) px")
+
+    @property
+    def radius_px(self) -> float:
+        """Radius of the disc, px."""
+        return 0.5 * float(self.diameter_px)
+
+    @property
+    def plate_side_px(self) -> float:
+        """Side of the square light plate, px (``plate_px``, default ``2 * diameter_px``)."""
+        return 2.0 * float(self.diameter_px) if self.plate_px is None else float(self.plate_px)
+
+    def inner_corners_px(self) -> np.ndarray:
+        """The target's one point, the disc centre at the reference position, ``(1, 2)`` px."""
+        return np.asarray(self.center_xy_px, float).reshape(1, 2)
+
+    def rectangles(self, background: float) -> list[Rectangle]:
+        """The plate as a rectangle relative to a scene ``background`` level (the disc is :meth:`add_to`'s)."""
+        cx, cy = float(self.center_xy_px[0]), float(self.center_xy_px[1])
+        q = 0.5 * self.plate_side_px
+        return [Rectangle(cx - q, cy - q, cx + q, cy + q, self.light - background)]
+
+    def add_to(self, img: np.ndarray, offset_xy_px, blur_sigma_px: float) -> np.ndarray:
+        """Add the disc (``dark - light`` over the plate), shifted by ``offset_xy_px``, to ``img`` in place."""
+        c = (float(self.center_xy_px[0]) + float(offset_xy_px[0]),
+             float(self.center_xy_px[1]) + float(offset_xy_px[1]))
+        return render_disc(img.shape, c, self.diameter_px, self.dark - self.light, blur_sigma_px=blur_sigma_px,
+                           out=img)
+
+
+@dataclass(frozen=True)
 class Scene:
     """A synthetic recording: targets on a background, seen by a camera.
 
@@ -197,7 +500,12 @@ class Scene:
     ----------
     image_shape : (int, int)
         ``(height, width)``, px.
-    targets : tuple of CheckerboardTarget
+    targets : tuple of CheckerboardTarget or CircleTarget
+        A target provides ``rectangles(background)`` (the first one is its
+        plate, which hides the background texture), ``inner_corners_px()``
+        and ``center_xy_px``, ``trajectory``, ``name``; content that is not
+        a rectangle (a :class:`CircleTarget`'s disc) is added by its method
+        ``add_to(img, offset_xy_px, blur_sigma_px)``, if it has one.
     n_frames : int
     fps_hz : float
     background : float
@@ -221,7 +529,7 @@ class Scene:
     """
 
     image_shape: tuple[int, int]
-    targets: tuple[CheckerboardTarget, ...]
+    targets: tuple[CheckerboardTarget | CircleTarget, ...]
     n_frames: int
     fps_hz: float = 60.0
     background: float = 110.0
@@ -244,13 +552,13 @@ class Scene:
         return np.zeros((t_s.size, 2)) if self.camera_shake is None else np.asarray(self.camera_shake(t_s), float)
 
     def target_xy_px(self, target: int = 0, t_s: np.ndarray | None = None) -> np.ndarray:
-        """True target position (centroid of inner corners) per frame, ``(n, 2)`` px."""
+        """True target position (centroid of inner corners, centre of a disc) per frame, ``(n, 2)`` px."""
         t = self.t_s if t_s is None else np.atleast_1d(np.asarray(t_s, float))
         tg = self.targets[target]
         return np.asarray(tg.center_xy_px, float) + np.asarray(tg.trajectory(t), float) + self.shake_xy_px(t)
 
     def points_xy_px(self, target: int = 0, t_s: np.ndarray | None = None) -> np.ndarray:
-        """True inner-corner positions per frame, ``(n, n_points, 2)`` px."""
+        """True inner-corner positions (a disc: its centre) per frame, ``(n, n_points, 2)`` px."""
         t = self.t_s if t_s is None else np.atleast_1d(np.asarray(t_s, float))
         tg = self.targets[target]
         d = np.asarray(tg.trajectory(t), float) + self.shake_xy_px(t)
@@ -275,10 +583,13 @@ class Scene:
                 ix0, iy0, ix1, iy1 = max(r.x0, px0), max(r.y0, py0), min(r.x1, px1), min(r.y1, py1)
                 if ix0 < ix1 and iy0 < iy1:
                     bg.append(Rectangle(ix0, iy0, ix1, iy1, -r.value))
-            placed.append((rects, d))
+            placed.append((tg, rects, d))
         render_rectangles(self.image_shape, bg, blur_sigma_px=self.blur_sigma_px, out=img)
-        for rects, d in placed:
+        for tg, rects, d in placed:
             render_rectangles(self.image_shape, rects, offset_xy_px=d, blur_sigma_px=self.blur_sigma_px, out=img)
+            add_to = getattr(tg, "add_to", None)  # non-rectangle content (a disc); checkerboards have none
+            if add_to is not None:
+                add_to(img, d, self.blur_sigma_px)
         return img
 
     def render(self, k: int) -> np.ndarray:
