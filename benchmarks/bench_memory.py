@@ -33,8 +33,8 @@ p = write_video(sc, d + "/v.mp4", crf=18, preset="ultrafast")
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 res = measure_video(str(p), d + "/out", board_size=(3, 3), mm_per_px=1.0)
 after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"frames": res.tracks.n_frames, "rss_before_mb": before / 1024, "rss_peak_mb": after / 1024,
-                  "valid": float(res.tracks.target_valid.mean())}))
+print(json.dumps({"frames": res.tracks[0].n_frames, "rss_before_mb": before / 1024, "rss_peak_mb": after / 1024,
+                  "valid": float(res.tracks[0].target_valid.mean())}))
 """
 
 

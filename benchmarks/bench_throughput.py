@@ -132,7 +132,7 @@ def run_measure(path: Path, outdir: Path) -> tuple[int, float, object]:
 
     t0 = time.perf_counter()
     res = measure_video(path, outdir, board_size=(3, 3), mm_per_px=1.0)
-    return res.tracks.n_frames, time.perf_counter() - t0, res.tracks
+    return res.tracks[0].n_frames, time.perf_counter() - t0, res.tracks[0]
 
 
 def optivib_command() -> list[str]:

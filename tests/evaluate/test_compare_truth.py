@@ -126,10 +126,10 @@ def test_tracks_and_measure_result_agree_with_their_csv(tmp_path):
     from_csv = compare_to_truth(res.files["targets"], truth, unit="mm")
     from_result = compare_to_truth(res, truth, unit="mm")
     np.testing.assert_allclose(from_result.rms, from_csv.rms, rtol=1e-4, atol=1e-9)  # CSV keeps 6 decimals
-    from_tracks = compare_to_truth(res.tracks, sc)
+    from_tracks = compare_to_truth(res.tracks[0], sc)
     np.testing.assert_allclose(from_tracks.rms * SCALE, from_csv.rms, rtol=1e-3, atol=1e-6)
     with pytest.raises(OptivibError, match="no mm columns"):
-        compare_to_truth(res.tracks, truth, unit="mm")
+        compare_to_truth(res.tracks[0], truth, unit="mm")
 
 
 def test_errors(tmp_path, case):

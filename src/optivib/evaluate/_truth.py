@@ -309,8 +309,10 @@ def _as_track(obj, target: str | None, *, mm_per_px: float | None, what: str) ->
         return _Track(names[i], np.arange(n), obj.t_s, xy, d, np.zeros(n), np.ones(n, bool),
                       mm, None if mm is None else np.zeros(n))
     tracks, disp = obj, None
-    if not isinstance(obj, Tracks) and hasattr(obj, "tracks"):  # MeasureResult
-        tracks, disp = obj.tracks, getattr(obj, "displacement", None)
+    if not isinstance(obj, Tracks) and hasattr(obj, "tracks"):  # MeasureResult: one entry per target
+        names = [t.target for t in obj.tracks]
+        i = names.index(target) if target in names else 0
+        tracks, disp = obj.tracks[i], obj.displacement[i]
     if not isinstance(tracks, Tracks):
         raise OptivibError(f"{what}: expected a targets.csv path, Tracks, MeasureResult or Scene, "
                            f"got {type(obj).__name__}")

@@ -11,9 +11,12 @@ Three ways to turn the tracker's pixel output into lengths:
 :class:`Extrinsics` (``frame.yaml``) then maps camera-frame results to a
 named world frame (:func:`to_world`, :func:`displacement_to_world`,
 :func:`image_displacement_to_world`).  :func:`to_physical` applies the mode
-the user chose to a whole :class:`optivib.track.Tracks`.
+the user chose to a whole :class:`optivib.track.Tracks`, and
+:func:`relative_to_references` removes camera / instrument motion seen by
+static reference targets.
 """
 
+from ._compensate import relative_to_references
 from ._convert import Displacement, to_physical
 from ._frames import (Extrinsics, displacement_to_world, image_displacement_to_world, to_camera,
                       to_world)
@@ -24,6 +27,6 @@ __all__ = [
     "ARCSEC_TO_RAD", "POSE_PARAMS",
     "scale_to_mm", "angular_to_mm",
     "MarkerPoses", "MarkerDisplacement", "estimate_marker_poses", "marker_displacement",
-    "Displacement", "to_physical",
+    "Displacement", "to_physical", "relative_to_references",
     "Extrinsics", "to_world", "to_camera", "displacement_to_world", "image_displacement_to_world",
 ]

@@ -138,6 +138,8 @@ def to_physical(tracks, *, mm_per_px: float | None = None, distance_m: float | N
             d_w, cov_w = image_displacement_to_world(t_mm, t_s2, extrinsics)
             extra.update(dxyz_world_mm=d_w, sigma_dxyz_world_mm=np.sqrt(np.einsum("nii->ni", cov_w)))
     else:
+        if getattr(tracks, "kind", "checkerboard") != "checkerboard" or tracks.board_size is None:
+            raise OptivibError("--camera (marker pose by PnP) needs a checkerboard target")
         if square_size_mm is None or not np.isfinite(square_size_mm) or square_size_mm <= 0:
             raise OptivibError("--camera needs the marker's --square MM (side of one square)")
         from ..detect import checkerboard_object_points

@@ -20,6 +20,12 @@ POINTS_COLUMNS = ("frame", "t_s", "target", "point", "x_px", "y_px", "dx_px", "d
 TARGETS_COLUMNS = ("frame", "t_s", "target", "x_px", "y_px", "dx_px", "dy_px", "sigma_px", "valid", "reason")
 
 
+def _reasons():
+    from ..track import Reason
+
+    return sorted(Reason)
+
+
 def reason_name(code: int) -> str:
     from ..track import Reason
 
@@ -44,7 +50,7 @@ def write_points_csv(path: str | os.PathLike, tracks_list, displacements=None) -
         w.writerow(header)
         for tr, disp in zip(tracks_list, displacements):
             xy = tr.point_xy_px
-            names = [reason_name(c) for c in range(11)]
+            names = [r.name.lower() for r in _reasons()]
             for k in range(tr.n_frames):
                 fr, t = int(tr.frame[k]), _f(float(tr.t_s[k]), "{:.9g}")
                 for i in range(tr.n_points):
@@ -82,13 +88,24 @@ def _world_columns(disp) -> list[tuple[str, np.ndarray, str]]:
     return cols
 
 
+def _track_columns(tr) -> list[tuple[str, np.ndarray, str]]:
+    """Per-axis sigmas of every target, and a circle's adjusted ellipse."""
+    cols = [("sigma_x_px", np.sqrt(tr.target_cov_px2[:, 0, 0]), "g"),
+            ("sigma_y_px", np.sqrt(tr.target_cov_px2[:, 1, 1]), "g")]
+    if getattr(tr, "ellipse_px", None) is not None:
+        e, s = tr.ellipse_px, tr.ellipse_sigma
+        cols += [("a_px", e[:, 2], "f"), ("b_px", e[:, 3], "f"), ("phi_rad", e[:, 4], "f"),
+                 ("sigma_a_px", s[:, 2], "g"), ("sigma_b_px", s[:, 3], "g")]
+    return cols
+
+
 def write_targets_csv(path: str | os.PathLike, tracks_list, displacements=None) -> None:
     """One row per frame and target."""
     displacements = displacements or [None] * len(tracks_list)
     with_mm = any(d is not None for d in displacements)
     extra_names: list[str] = []
-    for d in displacements:
-        for name, _, _ in _world_columns(d):
+    for tr, d in zip(tracks_list, displacements):
+        for name, _, _ in _track_columns(tr) + _world_columns(d):
             if name not in extra_names:
                 extra_names.append(name)
     header = list(TARGETS_COLUMNS) + (["dx_mm", "dy_mm", "sigma_mm"] if with_mm else []) + extra_names
@@ -98,7 +115,7 @@ def write_targets_csv(path: str | os.PathLike, tracks_list, displacements=None) 
         for tr, disp in zip(tracks_list, displacements):
             xy = tr.target_xy_px
             sig = tr.target_sigma_px
-            wc = {name: (arr, kind) for name, arr, kind in _world_columns(disp)}
+            wc = {name: (arr, kind) for name, arr, kind in _track_columns(tr) + _world_columns(disp)}
             for k in range(tr.n_frames):
                 row = [int(tr.frame[k]), _f(float(tr.t_s[k]), "{:.9g}"), tr.target, _f(xy[k, 0]), _f(xy[k, 1]),
                        _f(tr.target_dxy_px[k, 0]), _f(tr.target_dxy_px[k, 1]), _g(sig[k]),

@@ -335,7 +335,7 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     cmp_mm = compare_to_truth(files["targets"], files["truth"], unit="mm")
     cmp_px = compare_to_truth(files["targets"], files["truth"], unit="px")
     crlb = crlb_translation(scene, frame=0)
-    crlb_window = crlb_translation(scene, frame=0, roi=_tracker_window(res.tracks, scene.image_shape))
+    crlb_window = crlb_translation(scene, frame=0, roi=_tracker_window(res.tracks[0], scene.image_shape))
 
     measured = load_series(files["targets"], "dy_mm")
     true = load_series(files["truth"], "dy_mm")
@@ -412,7 +412,7 @@ def _summary_markdown(r: DemoResult, scene) -> str:
     lossless = (c.codec == "libx264" and c.crf == 0) or c.codec == "ffv1"
     crlb_mm = r.crlb_px * c.mm_per_px
     eff = cp.rms_about_mean / r.crlb_window_px
-    win = r.measure.tracks.settings.get("target_window_px", ["?", "?"])
+    win = r.measure.tracks[0].settings.get("target_window_px", ["?", "?"])
     lines = [
         "# optivib demo: vibrating boom tip",
         "",
@@ -492,9 +492,9 @@ def _summary_markdown(r: DemoResult, scene) -> str:
         f"| optics and sensor | blur σ {c.blur_sigma_px:g} px, noise σ {c.noise_sigma:g} grey levels, seed {r.seed} |",
         f"| video | {video}: {c.codec}" + (f" crf {c.crf} preset {c.preset}" if c.codec in ("libx264", "libx265")
                                          else "") + f", {c.pix_fmt} |",
-        f"| tracker | {r.measure.tracks.settings.get('method', '?')}, template of "
-        f"{r.measure.tracks.settings.get('template_frames_averaged', '?')} frames, prefilter σ "
-        f"{_g(r.measure.tracks.settings.get('prefilter_sigma_px', float('nan')), 3)} px |",
+        f"| tracker | {r.measure.tracks[0].settings.get('method', '?')}, template of "
+        f"{r.measure.tracks[0].settings.get('template_frames_averaged', '?')} frames, prefilter σ "
+        f"{_g(r.measure.tracks[0].settings.get('prefilter_sigma_px', float('nan')), 3)} px |",
         f"| time | render + encode {r.timing_s['render_encode_s']:.1f} s, decode + track "
         f"{r.timing_s['decode_track_s']:.1f} s, analysis {r.timing_s['analysis_s']:.1f} s |",
         "",

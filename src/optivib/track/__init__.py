@@ -1,6 +1,7 @@
 """Tracking: drift-free marker tracking with per-sample uncertainty."""
 
 from ._checkerboard import track_checkerboard
+from ._circles import track_circles
 from ._result import Reason, Tracks
 
-__all__ = ["Reason", "Tracks", "track_checkerboard"]
+__all__ = ["Reason", "Tracks", "track_checkerboard", "track_circles"]

@@ -27,15 +27,21 @@ class Reason(IntEnum):
     INCONSISTENT = 8       #: fine estimate far from the coarse track
     TOO_FEW_POINTS = 9     #: target: fewer than half of its points valid
     TRUNCATED = 10         #: frame missing: the video ended early
+    CENTER_SIGMA = 11      #: circle: the adjusted centre's sigma exceeds the quality threshold
+    AMBIGUOUS = 12         #: circle: more than one candidate near the predicted position
+    INSTRUMENT_MOVED = 13  #: the total station turned or tilted beyond the threshold (stability control)
+    REFERENCE_INVALID = 14  #: motion compensation: a reference target is invalid in this frame
 
 
 @dataclass(frozen=True)
 class Tracks:
     """Tracked marker: its points and the whole target, per frame.
 
-    Displacements are relative to the *reference template* (see
-    :func:`optivib.track.track_checkerboard`), which is aligned to the
-    reference frame; positions are ``ref + displacement``.
+    Displacements are relative to the reference: for a checkerboard the
+    *reference template* (see :func:`optivib.track.track_checkerboard`),
+    aligned to the reference frame; for a circle its centre in the frame
+    where it was acquired (:func:`optivib.track.track_circles`).  Positions
+    are ``ref + displacement``.  A circle has one point, its centre.
 
     Attributes
     ----------
@@ -62,14 +68,19 @@ class Tracks:
         Its covariance, px^2.
     target_valid : (n_frames,) bool ndarray
     target_reason : (n_frames,) int ndarray of :class:`Reason`
-    board_size : (int, int)
-        Inner corners ``(cols, rows)``.
+    board_size : (int, int) or None
+        Inner corners ``(cols, rows)`` (checkerboard only).
     square_px : float
-        Mean square side in the reference frame, px.
+        Mean square side in the reference frame, px (checkerboard only, else NaN).
     truncated : bool
         The video ended early (see ``truncation_message``).
     settings : dict
         Settings actually used.
+    kind : {"checkerboard", "circle"}
+    ellipse_px : (n_frames, 5) ndarray or None
+        Circle: the adjusted ellipse per frame ``(x0, y0, a, b, phi)``, px and rad.
+    ellipse_sigma : (n_frames, 5) ndarray or None
+        Their standard deviations (phi's NaN when it is undetermined: a circle).
     """
 
     target: str
@@ -85,11 +96,14 @@ class Tracks:
     target_cov_px2: np.ndarray
     target_valid: np.ndarray
     target_reason: np.ndarray
-    board_size: tuple[int, int]
-    square_px: float
+    board_size: tuple[int, int] | None = None
+    square_px: float = float("nan")
     truncated: bool = False
     truncation_message: str = ""
     settings: dict = field(default_factory=dict)
+    kind: str = "checkerboard"
+    ellipse_px: np.ndarray | None = None
+    ellipse_sigma: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
