@@ -23,9 +23,12 @@ from .._errors import OptivibError
 #: subcommand name -> (module, attribute, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("optivib.cli._calibrate", "calibrate", "Calibrate a camera from checkerboard images (Zhang)."),
+    "calibrate-angular": ("optivib.cli._calibrate_angular", "calibrate_angular", "Angular resolution of a telescope camera from known telescope rotations."),
     "track": ("optivib.cli._track", "track", "Track a marker in a video; write points.csv, targets.csv, run.json."),
     "spectrum": ("optivib.cli._spectrum", "spectrum", "Amplitude spectrum and dominant peaks of a displacement column."),
     "demo": ("optivib.cli._demo", "demo", "Render, track and report a synthetic vibrating-boom recording."),
+    "station": ("optivib.cli._station", "station", "Record total-station angles, distance and tilt (GeoCOM); run a simulator."),
+    "plan": ("optivib.cli._plan", "plan", "Predict the precision of a circular target; recommend its size."),
 }
 
 
