@@ -235,3 +235,185 @@ def test_plot_spectrum_marks_and_labels_the_peaks(tmp_path):
         plot_spectrum(s, p, tmp_path / "fig.xyz")
     with pytest.raises(OptivibError, match="does not exist"):
         plot_spectrum(s, p, tmp_path / "missing" / "fig.png")
+
+
+# ---- --damping -------------------------------------------------------------------------------
+
+DAMPING_HEADER = ["f_hz", "sigma_f_hz", "zeta", "sigma_zeta", "zeta_log_decrement", "sigma_zeta_log_decrement",
+                  "zeta_half_power", "t_start_s", "t_stop_s", "n_cycles", "amplitude_px", "consistent"]
+#: a footbridge-like record: quiet for 3 s, then an impulse rings down two modes, 40 s at 60 Hz
+MODES = [(1.8, 0.01, 8.0), (5.3, 0.03, 4.0)]  # f_hz, zeta, amplitude in px
+T_IMPULSE_S = 3.0
+
+
+def _free_decay_px(t_s, modes=MODES, t0_s=T_IMPULSE_S):
+    x = np.zeros_like(t_s)
+    for (f, z, a), ph in zip(modes, (0.3, 1.1)):
+        wn, tau = 2 * np.pi * f, t_s - t0_s
+        x += np.where(tau >= 0, a * np.exp(-z * wn * tau) * np.cos(wn * np.sqrt(1 - z * z) * tau + ph), 0.0)
+    return x
+
+
+def _write_targets(path, dy_px, t_s):
+    # raw pixel coordinates: frequencies and damping ratios need no calibration (the paper, Sec. 4)
+    lines = ["frame,t_s,target,x_px,y_px,dy_px,valid"]
+    lines += [f"{i},{t:.6f},T1,320.0,{240 + v:.5f},{v:.5f},1" for i, (t, v) in enumerate(zip(t_s, dy_px))]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture
+def decay_csv(tmp_path):
+    t_s = np.arange(int(40 * FS_HZ)) / FS_HZ
+    dy = _free_decay_px(t_s) + np.random.default_rng(77).normal(0.0, 0.05, t_s.size)  # 0.05 px noise
+    return _write_targets(tmp_path / "targets.csv", dy, t_s)
+
+
+def test_damping_end_to_end(decay_csv, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["spectrum", str(decay_csv), "--column", "dy_px", "--damping-f", "1.8", "--damping-f", "5.3",
+               "-o", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert {p.name for p in out.iterdir()} == OUTPUTS | {"damping.csv", "decay.png"}
+
+    header, rows = _read_csv(out / "damping.csv")
+    assert header == DAMPING_HEADER
+    assert rows.shape == (2, len(DAMPING_HEADER))
+    col = {name: rows[:, i] for i, name in enumerate(header)}
+    for k, (f, z, _) in enumerate(MODES):
+        # one record: the truth within 3 of the reported sigmas (0.27 % each to fail by chance;
+        # the sigmas' honesty is tested by Monte Carlo in tests/signal/test_signal_damping.py)
+        assert abs(col["zeta"][k] - z) <= 3 * col["sigma_zeta"][k]
+        assert abs(col["f_hz"][k] - f) <= 3 * col["sigma_f_hz"][k]
+        # and the sigmas are informative: below 15 % of zeta and 0.2 % of f
+        assert col["sigma_zeta"][k] < 0.15 * z and col["sigma_f_hz"][k] < 2e-3 * f
+        assert abs(col["zeta_log_decrement"][k] - z) <= 3 * np.hypot(col["sigma_zeta_log_decrement"][k],
+                                                                   col["sigma_zeta"][k])
+        # the window lies in the free decay and holds many cycles
+        assert T_IMPULSE_S < col["t_start_s"][k] < col["t_stop_s"][k] <= 40.0
+        assert col["n_cycles"][k] > 5 and col["consistent"][k] == 1
+    # amplitude at the window start, in px: 8 px decayed at zeta 2 pi f from the impulse, within 2 %
+    # (the 0.05 px noise makes ~0.3 %)
+    a1 = 8.0 * np.exp(-0.01 * 2 * np.pi * 1.8 * (col["t_start_s"][0] - T_IMPULSE_S))
+    assert col["amplitude_px"][0] == pytest.approx(a1, rel=0.02)
+
+    png = (out / "decay.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+    run = json.loads((out / "spectrum.json").read_text())
+    modes = run["damping"]["modes"]
+    assert run["damping"]["f_hz_requested"] == [1.8, 5.3] and run["damping"]["decay_start_s"] is None
+    assert [m["zeta"] for m in modes] == pytest.approx(col["zeta"].tolist(), rel=1e-9)
+    assert all(m["unit"] == "px" and m["fit_signal"] == "bandpassed" and m["notes"] for m in modes)
+
+    table = captured.out.strip().splitlines()
+    i = table.index("")
+    assert table[i + 1].split()[:4] == ["f_hz", "sigma_f_hz", "zeta", "sigma_zeta"]
+    assert [float(r.split()[2]) for r in table[i + 2:]] == pytest.approx(col["zeta"].tolist(), abs=1e-5)
+
+
+def test_damping_of_the_reported_peaks_with_a_given_window(decay_csv, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["spectrum", str(decay_csv), "--column", "dy_px", "--damping", "--fmax", "3",
+               "--decay-start", "5", "--decay-stop", "30", "-o", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    _, peaks = _read_csv(out / "peaks.csv")
+    header, rows = _read_csv(out / "damping.csv")
+    col = {name: rows[:, i] for i, name in enumerate(header)}
+    # one row per reported peak (the 1.8 Hz mode below --fmax 3)
+    assert rows.shape[0] == peaks.shape[0] == 1
+    assert abs(col["f_hz"][0] - 1.8) <= 3 * col["sigma_f_hz"][0]
+    assert abs(col["zeta"][0] - 0.01) <= 3 * col["sigma_zeta"][0]
+    # the given window is used: it ends at 30 s (10 s before the end: no filter settling needed)
+    # and starts at 5 s, for the band-passed fit (the second mode is present) once the band-pass
+    # has settled after the given start
+    run = json.loads((out / "spectrum.json").read_text())
+    assert run["damping"]["decay_start_s"] == 5.0 and run["damping"]["decay_stop_s"] == 30.0
+    mode = run["damping"]["modes"][0]
+    assert mode["fit_signal"] == "bandpassed" and 0 < mode["settle_s"] < 5
+    assert col["t_start_s"][0] == pytest.approx(5.0 + mode["settle_s"], abs=1 / FS_HZ)
+    assert col["t_stop_s"][0] == pytest.approx(30.0, abs=1 / FS_HZ)
+
+
+def test_damping_skips_a_forced_tone_among_the_peaks(tmp_path, capsys):
+    # a steady 7 Hz machine tone throughout, plus the free decay: the tone has no decay and is
+    # skipped with a warning, the mode is estimated
+    t_s = np.arange(int(40 * FS_HZ)) / FS_HZ
+    dy = _free_decay_px(t_s, modes=MODES[:1]) + 2.0 * np.sin(2 * np.pi * 7.0 * t_s)
+    dy += np.random.default_rng(5).normal(0.0, 0.05, t_s.size)
+    csv_path = _write_targets(tmp_path / "targets.csv", dy, t_s)
+    rc = main(["spectrum", str(csv_path), "--column", "dy_px", "--damping", "-o", str(tmp_path / "out")])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    _, rows = _read_csv(tmp_path / "out" / "damping.csv")
+    assert rows.shape[0] == 1 and abs(rows[0, 0] - 1.8) < 0.01
+    assert "peak at 7 Hz skipped" in captured.err and "no decay found" in captured.err
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--damping-f", "40"], "--damping-f 40: expected a frequency between 0 and 30 Hz (fs/2)"),
+        (["--damping-f", "0"], "--damping-f 0: expected a frequency > 0 in Hz"),
+        (["--damping", "--decay-start", "12", "--decay-stop", "8"],
+         "--decay-start 12 --decay-stop 8: expected start < stop"),
+        (["--damping", "--decay-start", "99"], "--decay-start 99: expected a time inside the record"),
+        (["--damping-f", "1.8", "--decay-start", "10", "--decay-stop", "10.5"], "decay too short"),
+        (["--damping-f", "1.8", "--decay-start", "39.5"], "too close to the end of the record"),
+        (["--damping-f", "1.8", "--damping-bandwidth", "-1"], "--damping-bandwidth -1: expected a bandwidth > 0"),
+        (["--damping-f", "1.8", "--damping-bandwidth", "5"], "the band -0.7-4.3 Hz around 1.8 Hz must lie inside"),
+        (["--decay-start", "5"], "--decay-start: only used with --damping or --damping-f"),
+    ],
+)
+def test_damping_bad_options(decay_csv, tmp_path, capsys, args, match):
+    out = tmp_path / "out"
+    rc = main(["spectrum", str(decay_csv), "--column", "dy_px", *args, "-o", str(out)])
+    line = _one_line_error(capsys.readouterr().err)
+    assert rc == 1 and match in line
+    assert not out.exists()  # nothing written when the damping fails
+
+
+def test_damping_no_decay_found(tmp_path, capsys):
+    # a steady tone has a spectral peak but no free decay
+    t_s = np.arange(int(30 * FS_HZ)) / FS_HZ
+    dy = 5.0 * np.cos(2 * np.pi * 1.8 * t_s) + np.random.default_rng(1).normal(0.0, 0.05, t_s.size)
+    csv_path = _write_targets(tmp_path / "targets.csv", dy, t_s)
+    for args in (["--damping"], ["--damping-f", "1.8"]):
+        out = tmp_path / "out"
+        rc = main(["spectrum", str(csv_path), "--column", "dy_px", *args, "-o", str(out)])
+        line = _one_line_error(capsys.readouterr().err)
+        assert rc == 1 and "no decay found at 1.8 Hz" in line
+        assert not out.exists()
+
+
+def test_damping_without_peaks(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    p = tmp_path / "noise.csv"
+    p.write_text("t_s,dy_mm\n" + "".join(f"{i / 50:.4f},{v:.6f}\n" for i, v in enumerate(rng.normal(size=500))))
+    rc = main(["spectrum", str(p), "--damping", "-o", str(tmp_path / "out")])
+    line = _one_line_error(capsys.readouterr().err)
+    assert rc == 1 and "--damping: no spectral peak to estimate damping for" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_plot_decay_draws_signal_fit_and_envelopes(tmp_path):
+    from optivib.report._spectrum_plots import plot_decay
+    from optivib.signal import estimate_damping
+
+    t_s = np.arange(int(40 * FS_HZ)) / FS_HZ
+    x = _free_decay_px(t_s) + np.random.default_rng(3).normal(0.0, 0.05, t_s.size)
+    ds = [estimate_damping(t_s, x, f_hz=f, unit="px") for f, _, _ in MODES]
+    fig = plot_decay(t_s, x, ds, tmp_path / "decay.png")
+    assert len(fig.axes) == 4
+    ax, axl = fig.axes[0], fig.axes[1]
+    signal, fit, env_hi, env_lo = ax.lines
+    # the fitted decay is drawn over the window and follows the fit; the envelopes bound it
+    np.testing.assert_allclose(fit.get_xdata()[[0, -1]], [ds[0].t_start_s, ds[0].t_stop_s], atol=1 / FS_HZ)
+    np.testing.assert_allclose(fit.get_ydata(), ds[0].model(fit.get_xdata()), rtol=1e-12)
+    assert np.all(np.abs(fit.get_ydata() - ds[0].offset) <= env_hi.get_ydata() - ds[0].offset + 1e-12)
+    assert axl.get_yscale() == "log" and "px" in axl.get_ylabel()
+    hilbert, fitted_env, peaks = axl.lines
+    np.testing.assert_allclose(peaks.get_xdata(), ds[0].peak_t_s)
+    assert (tmp_path / "decay.png").read_bytes()[:4] == b"\x89PNG"

@@ -1,6 +1,7 @@
 """``optivib spectrum``: amplitude spectrum, ASD and dominant peaks of one column of a
-``targets.csv`` (thin wrapper over :func:`optivib.signal.load_series`,
-:func:`optivib.signal.amplitude_spectrum` and :func:`optivib.signal.find_peaks`)."""
+``targets.csv``, optionally damping ratios of free decays (thin wrapper over
+:func:`optivib.signal.load_series`, :func:`optivib.signal.amplitude_spectrum`,
+:func:`optivib.signal.find_peaks` and :func:`optivib.signal.estimate_damping`)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,30 @@ def _frequency(ctx, param, value):
     if value is not None and not (math.isfinite(value) and value >= 0):
         raise OptivibError(f"{param.opts[0]} {value:g}: expected a frequency >= 0 in Hz")
     return value
+
+
+def _time(ctx, param, value):
+    if value is not None and not math.isfinite(value):
+        raise OptivibError(f"{param.opts[0]} {value:g}: expected a time in s")
+    return value
+
+
+def _frequencies(ctx, param, value):
+    for v in value:
+        if not (math.isfinite(v) and v > 0):
+            raise OptivibError(f"{param.opts[0]} {v:g}: expected a frequency > 0 in Hz")
+    return value
+
+
+def _positive_frequency(ctx, param, value):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise OptivibError(f"{param.opts[0]} {value:g}: expected a bandwidth > 0 in Hz")
+    return value
+
+
+#: columns of damping.csv (then amplitude_<unit> and consistent)
+DAMPING_COLUMNS = ("f_hz", "sigma_f_hz", "zeta", "sigma_zeta", "zeta_log_decrement", "sigma_zeta_log_decrement",
+                   "zeta_half_power", "t_start_s", "t_stop_s", "n_cycles")
 
 
 def _int_at_least(lo: int):
@@ -65,10 +90,21 @@ def _g(v: float) -> str:
                    "high frequencies less).")
 @click.option("--min-prominence", type=float, default=5.0, show_default=True, metavar="RATIO",
               help="Peak prominence required, as a multiple of the local noise floor.")
+@click.option("--damping", is_flag=True,
+              help="Estimate natural frequency and damping ratio of the free decay of each reported peak; "
+                   "writes damping.csv and decay.png.")
+@click.option("--damping-f", "damping_f", type=float, multiple=True, metavar="HZ", callback=_frequencies,
+              help="Estimate damping of the mode near HZ (repeatable; implies --damping, replaces the peaks).")
+@click.option("--decay-start", type=float, default=None, metavar="S", callback=_time,
+              help="Start of the free decay, s (t_s time base) [default: the band-passed envelope maximum].")
+@click.option("--decay-stop", type=float, default=None, metavar="S", callback=_time,
+              help="End of the decay window, s [default: where the envelope reaches the noise floor].")
+@click.option("--damping-bandwidth", type=float, default=None, metavar="HZ", callback=_positive_frequency,
+              help="Width of the band-pass around each mode, Hz [default: from the peak spacing].")
 @click.option("-o", "--output", "output", required=True, metavar="OUTDIR",
               help="Output folder (created if needed).")
 def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
-             resample, min_prominence, output):
+             resample, min_prominence, damping, damping_f, decay_start, decay_stop, damping_bandwidth, output):
     """Amplitude spectrum, ASD and dominant peaks of one column of TARGETS_CSV.
 
     Writes to OUTDIR: spectrum.csv (single FFT: f_hz, amplitude_<unit>,
@@ -78,18 +114,34 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
     table to stdout.  Peak frequencies are interpolated between bins and
     amplitudes corrected for the window's scalloping loss.
 
+    With --damping (or --damping-f HZ) also fits the free decay of each mode
+    (damped sinusoid; cross-checked by logarithmic decrement and half-power
+    bandwidth) and writes damping.csv (f_hz, sigma_f_hz, zeta, sigma_zeta,
+    zeta_log_decrement, sigma_zeta_log_decrement, zeta_half_power, t_start_s,
+    t_stop_s, n_cycles, amplitude_<unit>, consistent) and decay.png; the
+    results also go to spectrum.json and stdout.
+
     \b
-    Example:
+    Examples:
       optivib spectrum run/targets.csv --column dy_mm --fmax 30 -o run/spectrum
+      optivib spectrum run/targets.csv --column dy_px --damping --decay-start 42.5 -o run/spectrum
     """
     from ..io import atomic_path, atomic_write, ensure_output_dir
-    from ..report._spectrum_plots import plot_spectrum
+    from ..report._spectrum_plots import plot_decay, plot_spectrum
     from ..signal import amplitude_spectrum, find_peaks, load_series
 
     if not (math.isfinite(min_prominence) and min_prominence > 0):
         raise OptivibError(f"--min-prominence {min_prominence:g}: expected a positive ratio")
     if fmin is not None and fmax is not None and fmin >= fmax:
         raise OptivibError(f"--fmin {fmin:g} --fmax {fmax:g}: expected fmin < fmax")
+    damping = damping or bool(damping_f)
+    if not damping:
+        for opt, v in (("--decay-start", decay_start), ("--decay-stop", decay_stop),
+                       ("--damping-bandwidth", damping_bandwidth)):
+            if v is not None:
+                raise OptivibError(f"{opt}: only used with --damping or --damping-f")
+    if decay_start is not None and decay_stop is not None and decay_start >= decay_stop:
+        raise OptivibError(f"--decay-start {decay_start:g} --decay-stop {decay_stop:g}: expected start < stop")
 
     # all computation first: a bad input leaves no output folder behind
     series = load_series(targets_csv, column=column, target=target, resample=resample)
@@ -97,6 +149,11 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
     peaks = find_peaks(spec, n_peaks=n_peaks, f_min_hz=fmin, f_max_hz=fmax, min_prominence=min_prominence)
     label = f"{Path(targets_csv).name}: {column}" + (f" (target {series.target})" if series.target else "")
     fig = plot_spectrum(spec, peaks, title=f"{label}, fs = {spec.fs_hz:.6g} Hz, {spec.n_samples} samples")
+    dampings = []
+    if damping:
+        dampings = _estimate_dampings(series, peaks, damping_f, decay_start, decay_stop, damping_bandwidth)
+        fig_decay = plot_decay(series.t_s, series.values, dampings, unit=series.unit,
+                               title=f"{label}: free decay")
 
     unit = series.unit
     amp_col = _unit_name("amplitude", unit)
@@ -118,13 +175,31 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
         w.writerow(["rank", "f_hz", amp_col])
         w.writerows([str(i + 1), _g(fk), _g(ak)] for i, (fk, ak) in enumerate(zip(peaks.f_hz, peaks.amplitude)))
 
+        if damping:
+            f = stack.enter_context(atomic_write(out / "damping.csv"))
+            w = csv.writer(f, lineterminator="\n")
+            w.writerow([*DAMPING_COLUMNS, amp_col, "consistent"])
+            w.writerows([*(_g(getattr(d, c)) for c in DAMPING_COLUMNS), _g(d.amplitude), str(int(d.consistent))]
+                        for d in dampings)
+
         f = stack.enter_context(atomic_write(out / "spectrum.json"))
         record = _run_record(targets_csv, series, spec, peaks, n_peaks, fmin, fmax, min_prominence, resample)
-        json.dump(record, f, indent=2)
+        if damping:
+            record["damping"] = {
+                "f_hz_requested": list(damping_f) or None,
+                "decay_start_s": decay_start,
+                "decay_stop_s": decay_stop,
+                "bandwidth_hz": damping_bandwidth,
+                "modes": [_damping_record(d) for d in dampings],
+            }
+        json.dump(record, f, indent=2, allow_nan=False)
         f.write("\n")
 
         png = stack.enter_context(atomic_path(out / "spectrum.png"))
         fig.savefig(png, format="png", dpi=120)
+        if damping:
+            png = stack.enter_context(atomic_path(out / "decay.png"))
+            fig_decay.savefig(png, format="png", dpi=120)
 
     if not len(peaks):
         logger.warning("%s: no peak stands %.3g times above the noise floor%s", label, min_prominence,
@@ -132,7 +207,66 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
     click.echo(f"{'rank':>4}  {'f_hz':>12}  {amp_col:>14}")
     for i, (fk, ak) in enumerate(zip(peaks.f_hz, peaks.amplitude)):
         click.echo(f"{i + 1:>4}  {fk:>12.6f}  {ak:>14.6g}")
-    logger.info("wrote spectrum.csv, spectrum_welch.csv, peaks.csv, spectrum.json, spectrum.png to %s", out)
+    if damping:
+        click.echo("")
+        click.echo(f"{'f_hz':>10}  {'sigma_f_hz':>10}  {'zeta':>9}  {'sigma_zeta':>10}  {'zeta_logdec':>11}  "
+                   f"{'zeta_halfpow':>12}  {'t_start_s':>9}  {'t_stop_s':>9}  {'n_cycles':>8}  consistent")
+        for d in dampings:
+            click.echo(f"{d.f_hz:>10.5f}  {d.sigma_f_hz:>10.2g}  {d.zeta:>9.5f}  {d.sigma_zeta:>10.2g}  "
+                       f"{d.zeta_log_decrement:>11.5f}  {d.zeta_half_power:>12.5f}  {d.t_start_s:>9.3f}  "
+                       f"{d.t_stop_s:>9.3f}  {d.n_cycles:>8.1f}  {'yes' if d.consistent else 'NO'}")
+    logger.info("wrote spectrum.csv, spectrum_welch.csv, peaks.csv, spectrum.json, spectrum.png%s to %s",
+                ", damping.csv, decay.png" if damping else "", out)
+
+
+def _estimate_dampings(series, peaks, damping_f, decay_start, decay_stop, bandwidth_hz) -> list:
+    """One :class:`Damping` per requested frequency (all must succeed) or per peak (failures skipped)."""
+    from ..signal import estimate_damping
+
+    t = series.t_s
+    nyquist = series.fs_hz / 2
+    for opt, v in (("--decay-start", decay_start), ("--decay-stop", decay_stop)):
+        if v is not None and not t[0] <= v <= t[-1]:
+            raise OptivibError(f"{opt} {v:g}: expected a time inside the record, {t[0]:.6g} to {t[-1]:.6g} s")
+    for f_hz in damping_f:
+        if not f_hz < nyquist:
+            raise OptivibError(f"--damping-f {f_hz:g}: expected a frequency between 0 and {nyquist:.6g} Hz (fs/2)")
+    kwargs = dict(t_start_s=decay_start, t_stop_s=decay_stop, bandwidth_hz=bandwidth_hz, unit=series.unit)
+    if damping_f:
+        return [estimate_damping(t, series.values, f_hz=f_hz, **kwargs) for f_hz in damping_f]
+    if not len(peaks):
+        raise OptivibError("--damping: no spectral peak to estimate damping for; give the frequency with "
+                           "--damping-f HZ (or lower --min-prominence)")
+    out, errors = [], []
+    for f_hz in peaks.f_hz:
+        try:
+            out.append(estimate_damping(t, series.values, f_hz=float(f_hz), **kwargs))
+        except OptivibError as exc:  # e.g. a forced tone without a free decay
+            errors.append((f_hz, exc))
+    if not out:
+        raise errors[0][1]
+    for f_hz, exc in errors:
+        logger.warning("peak at %.4g Hz skipped: %s", f_hz, exc)
+    return out
+
+
+def _damping_record(d) -> dict:
+    """A :class:`Damping` as JSON-safe values (NaN -> null, no arrays)."""
+    def num(v):
+        return float(v) if math.isfinite(v) else None
+
+    return {
+        "f_hz": num(d.f_hz), "sigma_f_hz": num(d.sigma_f_hz), "f_d_hz": num(d.f_d_hz),
+        "zeta": num(d.zeta), "sigma_zeta": num(d.sigma_zeta),
+        "zeta_log_decrement": num(d.zeta_log_decrement), "sigma_zeta_log_decrement": num(d.sigma_zeta_log_decrement),
+        "zeta_half_power": num(d.zeta_half_power), "sigma_zeta_half_power": num(d.sigma_zeta_half_power),
+        "bias_zeta_half_power": num(d.bias_zeta_half_power),
+        "amplitude": num(d.amplitude), "sigma_amplitude": num(d.sigma_amplitude), "unit": d.unit,
+        "t_start_s": num(d.t_start_s), "t_stop_s": num(d.t_stop_s), "n_cycles": num(d.n_cycles),
+        "rms_residual": num(d.rms_residual), "f_low_hz": num(d.f_low_hz), "f_high_hz": num(d.f_high_hz),
+        "settle_s": num(d.settle_s), "fit_signal": d.fit_signal, "consistent": d.consistent,
+        "n_log_decrement_peaks": int(d.peak_t_s.size), "notes": list(d.notes),
+    }
 
 
 def _run_record(targets_csv, series, spec, peaks, n_peaks, fmin, fmax, min_prominence, resample) -> dict:

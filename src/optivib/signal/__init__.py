@@ -1,10 +1,12 @@
-"""Signal analysis of displacement series: loading, spectra and peak frequencies.
+"""Signal analysis of displacement series: loading, spectra, peak frequencies and damping.
 
-Everything takes an explicit sampling rate ``fs_hz`` and treats time as axis 0.
+Everything takes an explicit sampling rate ``fs_hz`` (or uniform times ``t_s``) and treats time as axis 0.
 """
 
+from ._damping import Damping, estimate_damping
 from ._peaks import Peaks, find_peaks
 from ._series import Series, load_series, unit_from_column
 from ._spectrum import Spectrum, amplitude_spectrum
 
-__all__ = ["Peaks", "Series", "Spectrum", "amplitude_spectrum", "find_peaks", "load_series", "unit_from_column"]
+__all__ = ["Damping", "Peaks", "Series", "Spectrum", "amplitude_spectrum", "estimate_damping", "find_peaks",
+           "load_series", "unit_from_column"]
