@@ -268,11 +268,12 @@ def subpixel_edges(grey: np.ndarray, ellipse: Ellipse, *, spacing_px: float = 1.
     yy = yy.ravel().astype(float)
     vals = grey[y0:y1, x0:x1].ravel().astype(float)
     d, t = _ellipse_coords(xx, yy, ellipse)
-    band = band_px if band_px is not None else min(4.0, 0.8 * b)
+    band = band_px if band_px is not None else min(4.0, max(2.5, 0.8 * b))
     sel = np.abs(d) <= band
     if sel.sum() < 20:
         return None
-    inner = sel & (d < -1.5)
+    # start levels from the pixels off the edge (for a small disc: its middle)
+    inner = sel & (d < -min(1.5, 0.5 * b))
     outer = sel & (d > 1.5)
     if inner.sum() < 3 or outer.sum() < 3:
         return None

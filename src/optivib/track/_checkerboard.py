@@ -59,6 +59,7 @@ from scipy import ndimage
 from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
+from ._frames import first_frame, truncation
 from ._register import WindowSet, gaussian_radius, register_windows
 from ._result import Reason, Tracks
 from ._spline import sample_windows, spline_coefficients
@@ -587,15 +588,7 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
     that shows up as a larger residual and sigma.
     """
     t_start = time.perf_counter()
-    it = iter(video)
-    try:
-        first = next(it)
-    except StopIteration:
-        raise OptivibError(f"{source_name}: no frames to track") from None
-    total = getattr(video, "n_frames", None)
-    img0 = np.asarray(first.image)
-    if img0.ndim != 2:
-        raise OptivibError(f"{source_name}: expected grey frames (h, w), got shape {img0.shape}")
+    it, first, img0, total = first_frame(video, source_name)
     det = find_checkerboard(img0, board_size, roi=roi, harris=True)
     if not det:
         where = f" inside --roi {','.join(str(int(v)) for v in roi)}" if roi is not None else ""
@@ -720,8 +713,7 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
             attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else attempts
         record(fr.index, fr.t_s, res)
 
-    truncated = bool(getattr(video, "truncated", False))
-    msg = str(getattr(video, "truncation_message", "") or "")
+    truncated, msg = truncation(video)
     elapsed = time.perf_counter() - t_start
     settings = dict(method="checkerboard", board_size=list(board_size), roi=None if roi is None else list(roi),
                     n_template_frames=n_tpl, template_frames_averaged=count, fb_threshold_px=fb_threshold_px,

@@ -9,6 +9,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from .._errors import OptivibError
+from ._frames import first_frame, truncation
 from ._result import Reason, Tracks
 
 __all__ = ["track_circles"]
@@ -98,15 +99,7 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
     from ..detect._circles import _invalid, candidate_contours, fit_circle_target, threshold_image
 
     t_start = time.perf_counter()
-    it = iter(video)
-    try:
-        first = next(it)
-    except StopIteration:
-        raise OptivibError(f"{source_name}: no frames to track") from None
-    total = getattr(video, "n_frames", None)
-    img0 = np.asarray(first.image)
-    if img0.ndim != 2:
-        raise OptivibError(f"{source_name}: expected grey frames (h, w), got shape {img0.shape}")
+    it, first, img0, total = first_frame(video, source_name)
     opts = dict(threshold=threshold, dark=dark, min_diameter_px=min_diameter_px, max_diameter_px=max_diameter_px,
                 min_axis_ratio=min_axis_ratio, subpixel=subpixel, max_center_sigma_px=max_center_sigma_px)
 
@@ -242,8 +235,7 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
         if progress is not None:
             progress(len(frames), total)
 
-    truncated = bool(getattr(video, "truncated", False))
-    msg = str(getattr(video, "truncation_message", "") or "")
+    truncated, msg = truncation(video)
     elapsed = time.perf_counter() - t_start
     settings = dict(method="circle", threshold=threshold if isinstance(threshold, str) else float(threshold),
                     polarity="dark" if dark else "bright", min_diameter_px=min_diameter_px,
