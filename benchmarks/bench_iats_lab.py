@@ -28,7 +28,7 @@ Run::
     python benchmarks/bench_iats_lab.py [--frames 100] [--noise 2] [--turbulence 0]
 
 prints the table, writes ``benchmarks/bench_iats_lab.json`` and the report
-table ``benchmarks/bench_iats_lab.md``.
+table ``benchmarks/bench_iats_lab.md`` (``bench_iats_lab_turbulence<X>.*`` with turbulence).
 """
 
 from __future__ import annotations
@@ -170,11 +170,12 @@ def main(argv=None):
     print(table)
     meta = metadata("bench_iats_lab.py", vars(args))
     meta["elapsed_s"] = time.perf_counter() - t0
-    write_json(BENCH_DIR / "bench_iats_lab.json", {**meta, "results": results})
+    stem = "bench_iats_lab" + (f"_turbulence{args.turbulence:g}" if args.turbulence > 0 else "")
+    write_json(BENCH_DIR / f"{stem}.json", {**meta, "results": results})
     md = ["# IATS laboratory replay (Ehrhart & Lienhart, Table 1 structure)", "", title, "",
           "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     md += ["| " + " | ".join(r) + " |" for r in rows]
-    (BENCH_DIR / "bench_iats_lab.md").write_text("\n".join(md) + "\n")
+    (BENCH_DIR / f"{stem}.md").write_text("\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
