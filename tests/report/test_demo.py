@@ -235,3 +235,26 @@ def test_plot_displacement(tmp_path):
             plot_displacement(**args)
     with pytest.raises(OptivibError, match="one length"):
         plot_displacement(t, meas[:10], 0.02)
+
+
+def test_contact_sensors_reference_alignment_and_fusion(demo):
+    res, _, _ = demo
+    s = res.sensors
+    for key in ("encoders", "imu", "reference", "fused", "overlay_png", "difference_png"):
+        assert res.files[key].is_file() and res.files[key].stat().st_size > 0, key
+    # the sensors' clock runs 0.137 s ahead: recovered within 1 ms (acceptance) and within 5 of its own sigmas
+    assert abs(s.offset_s - s.true_offset_s) < 1e-3
+    assert abs(s.offset_s - s.true_offset_s) < 5 * s.sigma_offset_s
+    e = s.errors_mm
+    # fused camera + IMU beats the camera alone (interpolated to 500 Hz) and the encoder + IMU reference
+    assert e["fused"] < e["camera"] and e["fused"] < e["reference"]
+    # the IMU alone cannot see the 120 mm lift (below its band)
+    assert e["imu_only"] > 10.0
+    # the IMU's z axis leans 20 deg: rotating it into the world frame lowers the vertical vibration error
+    assert s.vib_errors_mm["rotated"] < s.vib_errors_mm["raw"]
+    # camera against the reference: strongly correlated, residual about the encoders' noise level (< 1 mm)
+    assert s.comparison.correlation > 0.999 and s.comparison.std < 1.0
+    md = res.files["summary"].read_text(encoding="utf-8")
+    assert "## Camera against the contact sensors" in md and f"{s.errors_mm['fused']:.4f}" in md
+    record = json.loads(res.files["json"].read_text())
+    assert record["sensors"]["offset_s"] == pytest.approx(s.offset_s)

@@ -29,6 +29,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("optivib.cli._demo", "demo", "Render, track and report a synthetic vibrating-boom recording."),
     "station": ("optivib.cli._station", "station", "Record total-station angles, distance and tilt (GeoCOM); run a simulator."),
     "plan": ("optivib.cli._plan", "plan", "Predict the precision of a circular target; recommend its size."),
+    "imu": ("optivib.cli._imu", "imu", "Vibration displacement from an accelerometer (band-pass, frequency-domain double integration)."),
+    "compare": ("optivib.cli._compare", "compare", "Compare a vision measurement with a reference: align, residual statistics, plots."),
+    "fuse-imu": ("optivib.cli._fuse_imu", "fuse_imu", "Fuse vision displacement with an accelerometer (Kalman filter + RTS smoother)."),
+    "kinematics": ("optivib.cli._kinematics", "kinematics", "TCP pose from joint encoders (D-H forward kinematics)."),
+    "reference": ("optivib.cli._reference", "reference", "Reference TCP: encoders + kinematic model + IMU vibration."),
 }
 
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["DemoConfig", "DemoResult", "boom_trajectory", "demo_scene", "run_demo"]
+__all__ = ["DemoConfig", "DemoResult", "boom_motion", "boom_trajectory", "demo_scene", "run_demo"]
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +83,22 @@ class DemoConfig:
         File name of the recording in the output folder.
     band_hz : (float, float)
         Frequency band searched for spectral peaks, Hz.
+    boom_q0_deg : tuple of float
+        Joint angles of the concrete-pump model (phi0..phi3) before the motion, deg.
+    encoder_rate_hz, imu_rate_hz : float
+        Sampling rates of the joint encoders and the accelerometer (the paper: 1000 and 500 Hz).
+    encoder_noise_deg, accel_noise_m_s2 : float
+        White noise of the encoders, deg, and of the accelerometer, m/s^2.
+    accel_bias_m_s2 : (3,)
+        Accelerometer bias (IMU axes), m/s^2.
+    imu_mount_rpy_deg : (3,)
+        The IMU's rotation on the last boom (roll -90: its z axis normal to the boom's top face).
+    sensor_clock_offset_s : float
+        The sensors' clock runs this much ahead of the camera's, s (found again by alignment).
+    imu_band_hz : (float, float)
+        Vibration band of the IMU integration, Hz.
+    shock_rise_s : float
+        Rise time of the hydraulic shocks that excite the modes, s.
     """
 
     image_shape: tuple[int, int] = (480, 640)
@@ -107,6 +123,16 @@ class DemoConfig:
     pix_fmt: str = "yuv420p"
     video_name: str = "recording.mp4"
     band_hz: tuple[float, float] = (2.0, 25.0)
+    boom_q0_deg: tuple[float, ...] = (0.0, 40.0, -80.0, 60.0)
+    encoder_rate_hz: float = 1000.0
+    imu_rate_hz: float = 500.0
+    encoder_noise_deg: float = 0.002
+    accel_noise_m_s2: float = 0.02
+    accel_bias_m_s2: tuple[float, float, float] = (0.03, -0.02, 0.05)
+    imu_mount_rpy_deg: tuple[float, float, float] = (-90.0, 0.0, 0.0)
+    sensor_clock_offset_s: float = 0.137
+    imu_band_hz: tuple[float, float] = (1.0, 30.0)
+    shock_rise_s: float = 0.01
 
     @property
     def n_frames(self) -> int:
@@ -147,38 +173,82 @@ class DemoConfig:
             raise OptivibError(f"crf {self.crf!r}: expected an integer 0..51 (0: lossless)")
 
 
-def boom_trajectory(config: DemoConfig) -> Callable[[np.ndarray], np.ndarray]:
-    """The marker's displacement ``t_s -> (n, 2)`` px: rigid lift plus damped modal vibration.
+def _modal_vibration_mm(config: DemoConfig):
+    """Vertical modal vibration ``v(t)`` (image y, down +, mm) and its derivative, as functions of time.
 
-    * Rigid motion: the minimum-jerk profile ``s(u) = 10u^3 - 15u^4 + 6u^5``
-      (Flash & Hogan 1985, doi:10.1523/JNEUROSCI.05-07-01688.1985) of
-      ``lift_mm`` between ``motion_start_s`` and ``motion_stop_s``.
-    * Vibration: each mode answers the hydraulic shock at the start and at
-      the stop with a free decay ``A exp(-zeta w t) sin(w_d t)``,
-      ``w = 2 pi f``, ``w_d = w sqrt(1 - zeta^2)`` (the impulse response of a
-      damped oscillator); the horizontal part is ``horizontal_ratio`` of it.
+    Each mode answers the hydraulic shock at the start and at the stop with a
+    free decay ``A exp(-zeta w t) sin(w_d t)``, ``w = 2 pi f``,
+    ``w_d = w sqrt(1 - zeta^2)`` (the impulse response of a damped oscillator),
+    switched on smoothly by ``1 - exp(-(t / shock_rise_s)^2)``: a real shock
+    has a rise time, and an instantaneous one would be a step in velocity
+    (an acceleration impulse no accelerometer reproduces).
     """
     c = config
-    lift_px = np.asarray(c.lift_mm, float) / c.mm_per_px
-    t1, t2 = float(c.motion_start_s), float(c.motion_stop_s)
-    events = [(t1, np.asarray(c.start_amplitude_mm, float) / c.mm_per_px),
-              (t2, np.asarray(c.stop_amplitude_mm, float) / c.mm_per_px)]
+    events = [(float(c.motion_start_s), np.asarray(c.start_amplitude_mm, float)),
+              (float(c.motion_stop_s), np.asarray(c.stop_amplitude_mm, float))]
     modes = [(2 * np.pi * f, z) for f, z in c.modes]
+    rise = float(c.shock_rise_s)
+
+    def v(t_s, deriv: bool = False):
+        t = np.asarray(t_s, float).reshape(-1)
+        out = np.zeros_like(t)
+        for te, amps in events:
+            tau = np.where(t >= te, t - te, 0.0)
+            g = np.exp(-((tau / rise) ** 2)) if rise > 0 else np.zeros_like(tau)
+            on = 1.0 - g
+            don = 2.0 * tau / rise ** 2 * g if rise > 0 else np.zeros_like(tau)
+            for (w, z), a in zip(modes, amps):
+                wd = w * math.sqrt(1 - z * z)
+                e = a * np.exp(-z * w * tau)
+                x = e * np.sin(wd * tau)
+                if deriv:
+                    val = e * (wd * np.cos(wd * tau) - z * w * np.sin(wd * tau)) * on + x * don
+                else:
+                    val = x * on
+                out += np.where(t >= te, val, 0.0)
+        return out
+
+    return v
+
+
+def boom_motion(config: DemoConfig):
+    """The boom's motion in the world frame (:class:`optivib.synth.BoomMotion`), consistent with the video.
+
+    The concrete-pump model (Yang et al., Table 1) stands at ``boom_q0_deg``
+    (slew 0: the boom moves in the world X-Z plane, which the camera sees
+    face on: image x = world X, image y = -world Z).  The rigid motion is a
+    minimum-jerk joint motion (``s(u) = 10u^3 - 15u^4 + 6u^5``, Flash & Hogan
+    1985) of the three booms that moves the TCP by ``lift_mm`` (image axes:
+    +15 mm along X, 120 mm up); the modal vibration (:func:`_modal_vibration_mm`)
+    is added in world Z and, ``horizontal_ratio`` of it, in X.
+    """
+    from ..kinematics import load_model
+    from ..synth import BoomMotion, solve_joint_step
+
+    c = config
+    chain = load_model("concrete-pump")
+    q0 = np.deg2rad(np.asarray(c.boom_q0_deg, float))
+    dp = np.array([c.lift_mm[0], 0.0, -c.lift_mm[1]]) / 1000.0
+    dq = solve_joint_step(chain, q0, dp, joints=[1, 2, 3])
+    v = _modal_vibration_mm(c)
     hr = float(c.horizontal_ratio)
 
+    def world(vals):
+        return np.column_stack([hr * vals, np.zeros_like(vals), -vals]) / 1000.0
+
+    return BoomMotion(chain, q0, dq, float(c.motion_start_s), float(c.motion_stop_s),
+                      lambda t: world(v(t)), lambda t: world(v(t, deriv=True)))
+
+
+def boom_trajectory(config: DemoConfig) -> Callable[[np.ndarray], np.ndarray]:
+    """The marker's image displacement ``t_s -> (n, 2)`` px: the TCP's motion (:func:`boom_motion`) seen face on."""
+    c = config
+    motion = boom_motion(c)
+    p0 = motion.chain.fk(motion.q0_rad[None]).position_m[0]
+
     def trajectory(t_s: np.ndarray) -> np.ndarray:
-        t = np.asarray(t_s, float).reshape(-1)
-        u = np.clip((t - t1) / (t2 - t1), 0.0, 1.0)
-        out = np.outer(10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5, lift_px)
-        for te, amps in events:
-            tau = t - te
-            on = tau >= 0
-            tau = np.where(on, tau, 0.0)
-            for (w, z), a in zip(modes, amps):
-                v = np.where(on, a * np.exp(-z * w * tau) * np.sin(w * math.sqrt(1 - z * z) * tau), 0.0)
-                out[:, 1] += v
-                out[:, 0] += hr * v
-        return out
+        d_mm = (motion.position_m(np.asarray(t_s, float).reshape(-1)) - p0) * 1000.0
+        return np.column_stack([d_mm[:, 0], -d_mm[:, 2]]) / c.mm_per_px
 
     return trajectory
 
@@ -226,6 +296,9 @@ class DemoResult:
     timing_s : dict
         Wall time of each stage and the total, s.
     measure : MeasureResult
+    sensors : SensorDemo
+        The contact-sensor part: reference TCP, clock offset, comparison, fusion
+        (:mod:`optivib.report._demo_sensors`).
     """
 
     outdir: Path
@@ -243,6 +316,7 @@ class DemoResult:
     crlb_window_px: np.ndarray
     timing_s: dict = field(default_factory=dict)
     measure: object = None
+    sensors: object = None
 
 
 def _nearest(f_found: np.ndarray, f_true: np.ndarray) -> np.ndarray:
@@ -363,12 +437,19 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
         fig.axes[0].axvline(f, color="#2ca02c", linestyle=":", linewidth=1.0)
     save_figure(fig, files["spectrum_png"])
     timing["analysis_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    from ._demo_sensors import run_sensor_demo
+
+    sensors = run_sensor_demo(c, out, files["targets"], seed=seed)
+    files.update(sensors.files)
+    timing["sensors_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_all
 
     result = DemoResult(outdir=out, files=files, config=c, seed=int(seed), comparison_mm=cmp_mm,
                         comparison_px=cmp_px, modal_f_hz=c.modal_f_hz, peaks=peaks, true_peaks=true_peaks,
                         matched_f_hz=matched, spectrum=spec, crlb_px=crlb, crlb_window_px=crlb_window,
-                        timing_s=timing, measure=res)
+                        timing_s=timing, measure=res, sensors=sensors)
     files["summary"] = out / "summary.md"
     files["json"] = out / "demo.json"
     with atomic_write(files["summary"]) as f:
@@ -474,6 +555,12 @@ def _summary_markdown(r: DemoResult, scene) -> str:
         "frequency is the method's bias on a damped transient (the decay broadens the peak), the difference "
         "between it and *detected* is the measurement's.",
         "",
+    ]
+    if r.sensors is not None:
+        from ._demo_sensors import sensor_markdown
+
+        lines += sensor_markdown(r.sensors, c)
+    lines += [
         "## Settings",
         "",
         "| setting | value |",
@@ -573,6 +660,13 @@ def _json_record(r: DemoResult) -> dict:
                   "n_samples": r.spectrum.n_samples, "from_s": r.config.motion_stop_s},
         "true_signal_peaks_f_hz": r.true_peaks.f_hz,
         "timing_s": r.timing_s,
+        "sensors": None if r.sensors is None else {
+            "offset_s": r.sensors.offset_s, "sigma_offset_s": r.sensors.sigma_offset_s,
+            "true_offset_s": r.sensors.true_offset_s,
+            "camera_minus_reference_mm": {k: getattr(r.sensors.comparison, k)
+                                          for k in ("n", "mean", "rms", "std", "max_abs", "correlation")},
+            "errors_vs_truth_mm": r.sensors.errors_mm, "imu_vibration_errors_mm": r.sensors.vib_errors_mm,
+            "fused_sigma_honesty": r.sensors.fused_sigma_honesty, "fusion_nis_mean": r.sensors.nis_mean},
         "files": {k: v.name for k, v in r.files.items()},
         "versions": versions(),
     })
