@@ -258,3 +258,18 @@ def test_contact_sensors_reference_alignment_and_fusion(demo):
     assert "## Camera against the contact sensors" in md and f"{s.errors_mm['fused']:.4f}" in md
     record = json.loads(res.files["json"].read_text())
     assert record["sensors"]["offset_s"] == pytest.approx(s.offset_s)
+
+
+def test_cli_compare_on_the_demo_files(demo, tmp_path, capsys):
+    """The user's path: optivib compare of the camera's dy (down) against the reference Z (up)."""
+    res, _, _ = demo
+    out = tmp_path / "cmp"
+    code = main(["-q", "compare", str(res.files["targets"]), str(res.files["reference"]), "--vision-column", "dy_mm",
+                 "--reference-column", "Z_mm", "--vision-sign", "-1", "--band", "2", "25", "-o", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    stats = json.loads((out / "stats.json").read_text())
+    # the offset from the camera against the (encoder-noisy) reference: within 1 ms of the truth (0.137 s)
+    assert abs(stats["offset"]["offset_s"] - res.sensors.true_offset_s) < 1e-3
+    assert stats["statistics"]["correlation"] > 0.999
+    assert stats["vision"]["sign"] == -1

@@ -202,6 +202,8 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
 @click.option("--sigma-column", default="auto", show_default=True, metavar="NAME",
               help="Uncertainty column of the vision values: 'auto' (sigma_<column>, or sigma_mm for dx_mm/dy_mm), "
                    "a name, or 'none'.")
+@click.option("--vision-sign", type=click.Choice(["+1", "-1"]), default="+1", show_default=True,
+              help="-1 flips the vision values (image dy points down, a vertical Z up).")
 @click.option("--align/--no-align", default=True, show_default=True,
               help="Estimate the clock offset of the reference from the motion.")
 @click.option("--offset", "offset_s", type=float, default=None, metavar="S", callback=_finite_time,
@@ -217,8 +219,8 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
 @click.option("--fmax", "fmax_hz", type=float, default=None, metavar="HZ", callback=_frequency,
               help="Highest peak frequency reported [default: the vision Nyquist frequency].")
 @click.option("-o", "--output", "output", required=True, metavar="OUTDIR", help="Output folder (created if needed).")
-def compare(vision_csv, reference_csv, column, vision_column, reference_column, target, sigma_column, align,
-            offset_s, max_offset_s, drift, band_hz, remove, fmax_hz, output):
+def compare(vision_csv, reference_csv, column, vision_column, reference_column, target, sigma_column, vision_sign,
+            align, offset_s, max_offset_s, drift, band_hz, remove, fmax_hz, output):
     """Compare a vision measurement with a reference measurement of the same motion.
 
     VISION.csv is typically the targets.csv of 'optivib track' (t_s, target,
@@ -263,6 +265,10 @@ def compare(vision_csv, reference_csv, column, vision_column, reference_column, 
     # all computation first: a bad input leaves no output behind
     tv, xv, sv, vinfo = read_stream(vision_csv, v_col, target=target, sigma_column=sigma_column,
                                     option="--vision-column" if vision_column else "--column", what="vision")
+    if vision_sign == "-1":
+        xv = -xv
+    if isinstance(vinfo, dict):
+        vinfo["sign"] = int(vision_sign)
     tr, xr, _, rinfo = read_stream(reference_csv, r_col, sigma_column=None,
                                    option="--reference-column" if reference_column else "--column", what="reference")
     prior = 0.0 if offset_s is None else float(offset_s)

@@ -190,8 +190,8 @@ def sensor_markdown(s: SensorDemo, config) -> list[str]:
     """The report section of the contact sensors."""
     c = config
     cm = s.comparison
-    pv = ", ".join(f"{f:.3f}" for f in cm.peak_f_vision_hz[:3]) or "none"
-    pr = ", ".join(f"{f:.3f}" for f in cm.peak_f_reference_hz[:3]) or "none"
+    pv = ", ".join(f"{f:.3f}" if math.isfinite(f) else "-" for f in cm.peak_f_vision_hz[:3]) or "none"
+    pr = ", ".join(f"{f:.3f}" if math.isfinite(f) else "-" for f in cm.peak_f_reference_hz[:3]) or "none"
     e = s.errors_mm
     return [
         "## Camera against the contact sensors",
@@ -217,13 +217,13 @@ def sensor_markdown(s: SensorDemo, config) -> list[str]:
         f"| std | {cm.std:.4f} mm |",
         f"| max abs | {cm.max_abs:.4f} mm |",
         f"| correlation | {cm.correlation:.6f} |",
-        f"| peaks camera / reference | {pv} / {pr} Hz |",
+        f"| peaks camera / reference (paired by frequency, - none) | {pv} / {pr} Hz |",
         "",
         "Error against the true TCP Z (RMS about the mean, mm) on the IMU samples inside the video:",
         "",
         "| estimate | RMS error (mm) |",
         "|---|---|",
-        f"| camera (60-100 Hz frames, cubic interpolation) | {e['camera']:.4f} |",
+        f"| camera ({c.fps_hz:g} Hz frames, cubic interpolation to {c.imu_rate_hz:g} Hz) | {e['camera']:.4f} |",
         f"| contact reference (encoders + IMU) | {e['reference']:.4f} |",
         f"| IMU alone (band-passed double integration: no rigid motion) | {e['imu_only']:.4f} "
         f"({e['imu_only_vs_vibration']:.4f} against the vibration alone) |",
