@@ -28,7 +28,6 @@ References
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from collections.abc import Mapping
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
+from ..io._csvfile import read_csv_rows
 
 __all__ = ["ANGLE_UNITS", "AngularAxisFit", "AngularCalibration", "AngularTable", "LineFit", "ResolutionTest",
            "calibrate_angular", "read_angular_table", "resolution_test", "york_fit"]
@@ -368,31 +368,9 @@ def read_angular_table(table_or_path, *, angle_unit: str | None = "gon") -> Angu
     else:
         path = Path(os.fspath(table_or_path))
         src = str(path)
-        try:
-            with open(path, newline="", encoding="utf-8-sig") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None:
-                    raise OptivibError(f"{src}: empty file, expected a header row")
-                body, line_nos = [], []
-                for rec in reader:
-                    if not rec or all(not c.strip() for c in rec):
-                        continue
-                    if len(rec) > len(header):
-                        raise OptivibError(f"{src}: row {reader.line_num}: {len(rec)} fields, expected "
-                                           f"{len(header)} (one per header column)")
-                    body.append(rec + [""] * (len(header) - len(rec)))
-                    line_nos.append(reader.line_num)
-        except FileNotFoundError:
-            raise OptivibError(f"{src}: file not found") from None
-        except IsADirectoryError:
-            raise OptivibError(f"{src}: is a folder, expected a CSV file") from None
-        except UnicodeDecodeError:
-            raise OptivibError(f"{src}: not a text (UTF-8) CSV file") from None
-        except csv.Error as exc:
-            raise OptivibError(f"{src}: row {reader.line_num}: malformed CSV ({exc})") from None
-        except OSError as exc:
-            raise OptivibError(f"{src}: cannot read ({exc.strerror or exc})") from None
+        header, numbered = read_csv_rows(path, pad_short_rows=True)
+        body = [r for _, r in numbered]
+        line_nos = [n for n, _ in numbered]
         n_rows = len(body)
         rows = np.asarray(line_nos, dtype=int)
         cols_raw = [list(c) for c in zip(*body)] if body else [[] for _ in header]

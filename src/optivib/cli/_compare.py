@@ -66,29 +66,9 @@ def _name(quantity: str, unit: str) -> str:
 
 def _read_rows(path: Path, what: str):
     """Header and ``(line, fields)`` of the non-blank rows of a CSV file."""
-    if not path.exists():
-        raise OptivibError(f"{path}: {what} file not found")
-    if path.is_dir():
-        raise OptivibError(f"{path}: is a folder, expected a {what} CSV file")
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None:
-                raise OptivibError(f"{path}: empty file, expected a CSV header with 't_s'")
-            header = [h.strip() for h in header]
-            rows = []
-            for r in reader:
-                if not r or all(not c.strip() for c in r):
-                    continue
-                if len(r) != len(header):
-                    raise OptivibError(f"{path} line {reader.line_num}: {len(r)} fields, the header has {len(header)}")
-                rows.append((reader.line_num, r))
-    except OSError as exc:
-        raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
-    return header, rows
+    from ..io._csvfile import read_csv_rows
+
+    return read_csv_rows(path, what=what)
 
 
 def _number(text: str, path: Path, line: int, column: str) -> float:

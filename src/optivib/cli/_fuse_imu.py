@@ -175,22 +175,9 @@ def _read_vision(path, column: str, sigma_column: str | None, target: str | None
     suffix = next((s for s in sorted(_LENGTH_UNITS, key=len, reverse=True) if column.endswith(s)), None)
     if suffix is None:
         raise OptivibError(f"--column {column}: expected a displacement column in mm or m (suffix _mm or _m)")
-    try:
-        with open(p, newline="", encoding="utf-8") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None:
-                raise OptivibError(f"{p}: empty file, expected a CSV header")
-            rows = [(reader.line_num, r) for r in reader if r]
-    except FileNotFoundError:
-        raise OptivibError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise OptivibError(f"{p}: is a folder, expected a CSV file") from None
-    except UnicodeDecodeError as exc:
-        raise OptivibError(f"{p}: not a readable CSV text file ({exc.reason})") from None
-    except OSError as exc:
-        raise OptivibError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    header = [h.strip() for h in header]
+    from ..io._csvfile import read_csv_rows
+
+    header, rows = read_csv_rows(p)
     for name in ("t_s", column):
         if name not in header:
             raise OptivibError(f"{p}: no column {name!r}; available: {', '.join(header)}")

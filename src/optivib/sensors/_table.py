@@ -10,7 +10,6 @@ one checked, uniform kind of input.
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
 import os
@@ -460,31 +459,12 @@ class _CsvColumns:
     """Columns of a CSV file as text, with the file line of each row."""
 
     def __init__(self, path: Path):
+        from ..io._csvfile import read_csv_rows
+
         self.path = path
-        if not path.exists():
-            raise OptivibError(f"{path}: file not found")
-        if path.is_dir():
-            raise OptivibError(f"{path}: is a folder, expected a CSV file")
-        try:
-            with open(path, newline="", encoding="utf-8-sig") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None:
-                    raise OptivibError(f"{path}: empty file, expected a CSV header")
-                self.header = [h.strip() for h in header]
-                rows, lines = [], []
-                width = len(self.header)
-                for r in reader:
-                    if not r or all(not c.strip() for c in r):
-                        continue
-                    if len(r) != width:
-                        raise OptivibError(f"{path} line {reader.line_num}: {len(r)} fields, the header has {width}")
-                    rows.append(r)
-                    lines.append(reader.line_num)
-        except OSError as exc:
-            raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
-        except (UnicodeDecodeError, csv.Error) as exc:
-            raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
+        self.header, numbered = read_csv_rows(path)
+        lines = [n for n, _ in numbered]
+        rows = [r for _, r in numbered]
         dups = sorted({h for h in self.header if self.header.count(h) > 1})
         if dups:
             raise OptivibError(f"{path}: column {', '.join(map(repr, dups))} appears more than once in the header")
