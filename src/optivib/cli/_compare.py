@@ -318,13 +318,8 @@ def _num(v):
 def _record(vinfo, rinfo, comp, offset, source, prior, align, max_offset_s, drift, band_hz, remove, fmax_hz,
             unit) -> dict:
     """stats.json: statistics, offset, peaks side by side, settings, versions."""
-    from importlib.metadata import PackageNotFoundError, version
+    from ..io._tables import package_versions
 
-    def ver(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            return None
 
     stats = {"n": comp.n}
     for key in ("mean", "sigma_mean", "rms", "std", "max_abs"):
@@ -355,7 +350,7 @@ def _record(vinfo, rinfo, comp, offset, source, prior, align, max_offset_s, drif
             "residual": "vision - reference, reference linearly interpolated at the vision times",
             "clock": "t_vision = t_ref + offset_s + drift * (t_ref - t_ref_s)",
         },
-        "versions": {name: ver(name) for name in ("optivib", "numpy", "scipy", "matplotlib")},
+        "versions": package_versions(("optivib", "numpy", "scipy", "matplotlib")),
     }
 
 

@@ -253,15 +253,8 @@ def _read_vision(path, column: str, sigma_column: str | None, target: str | None
 
 def _run_record(imu_csv, axis, vision_csv, vis, offset_s, accel_unit, sign, table, res) -> dict:
     """Settings, consistency check and versions: the JSON sidecar."""
-    from importlib.metadata import PackageNotFoundError, version
+    from ..io._tables import package_versions, to_jsonable
 
-    from ..io._tables import to_jsonable
-
-    def ver(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            return None
 
     used = res.vis_used
     return to_jsonable({
@@ -280,5 +273,5 @@ def _run_record(imu_csv, axis, vision_csv, vis, offset_s, accel_unit, sign, tabl
         "nis_interval_95": list(res.nis_interval_95),
         "consistent": res.consistent,
         "median_sigma_mm": 1e3 * float(np.median(res.sigma_m[res.valid])) if res.valid.any() else None,
-        "versions": {name: ver(name) for name in ("optivib", "numpy", "scipy")},
+        "versions": package_versions(("optivib", "numpy", "scipy")),
     })

@@ -255,13 +255,8 @@ def _figure(vib, title: str):
 def _run_record(imu_csv, table, axes, accel_unit, time_column, vib, static, mean, rotate, mount_rpy,
                 orientation_csv, world_axis, window_s, summary, out_csv, plot_path) -> dict:
     """Settings actually used, static initialisation and library versions, written as the .json sidecar."""
-    from importlib.metadata import PackageNotFoundError, version
+    from ..io._tables import package_versions
 
-    def ver(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            return None
 
     return {
         "command": "imu",
@@ -298,5 +293,5 @@ def _run_record(imu_csv, table, axes, accel_unit, time_column, vib, static, mean
             "n_samples": static.n_samples, "subtracted_m_s2": mean,
         },
         "result": {**summary, "output": str(out_csv), "plot": str(plot_path) if plot_path else None},
-        "versions": {name: ver(name) for name in ("optivib", "numpy", "scipy", "matplotlib")},
+        "versions": package_versions(("optivib", "numpy", "scipy", "matplotlib")),
     }

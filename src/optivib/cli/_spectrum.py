@@ -271,13 +271,8 @@ def _damping_record(d) -> dict:
 
 def _run_record(targets_csv, series, spec, peaks, n_peaks, fmin, fmax, min_prominence, resample) -> dict:
     """Settings actually used and library versions, written as spectrum.json."""
-    from importlib.metadata import PackageNotFoundError, version
+    from ..io._tables import package_versions
 
-    def ver(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            return None
 
     return {
         "command": "spectrum",
@@ -299,5 +294,5 @@ def _run_record(targets_csv, series, spec, peaks, n_peaks, fmin, fmax, min_promi
         "f_max_hz": fmax,
         "min_prominence": min_prominence,
         "peak_method": peaks.method,
-        "versions": {name: ver(name) for name in ("optivib", "numpy", "scipy", "matplotlib")},
+        "versions": package_versions(("optivib", "numpy", "scipy", "matplotlib")),
     }

@@ -115,7 +115,7 @@ class Extrinsics:
             rotation matrix that is not orthonormal with det +1 within 1e-6
             (the deviation is reported), or a bad Euler sequence.
         """
-        import yaml
+        from ..io._yamlfile import parse_yaml
 
         path = Path(path)
         if not path.is_file():
@@ -124,13 +124,7 @@ class Extrinsics:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise OptivibError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-            problem = getattr(exc, "problem", None) or type(exc).__name__
-            raise OptivibError(f"{path}: not valid YAML ({problem}{where})") from None
+        data = parse_yaml(text, str(path))
         if not isinstance(data, dict):
             raise OptivibError(f"{path}: expected a mapping with keys world_frame, t_world_cam_mm and "
                                f"one of {', '.join(_ROTATION_KEYS)}")

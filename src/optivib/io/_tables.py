@@ -13,7 +13,7 @@ import numpy as np
 from ._atomic import atomic_write
 
 __all__ = ["POINTS_COLUMNS", "TARGETS_COLUMNS", "write_points_csv", "write_targets_csv", "write_run_json", "versions", "to_jsonable",
-           "reason_name"]
+           "reason_name", "package_versions"]
 
 POINTS_COLUMNS = ("frame", "t_s", "target", "point", "x_px", "y_px", "dx_px", "dy_px", "sigma_px", "valid",
                   "reason")
@@ -159,6 +159,19 @@ def write_run_json(path: str | os.PathLike, info: dict) -> None:
     with atomic_write(path) as f:
         json.dump(to_jsonable(info), f, indent=2, sort_keys=False)
         f.write("\n")
+
+
+def package_versions(names) -> dict:
+    """Installed version of each named distribution (None when it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in names:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def versions() -> dict:

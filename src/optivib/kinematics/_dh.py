@@ -544,15 +544,9 @@ def _checked_rotation(R: np.ndarray, what: str) -> np.ndarray:
 
 
 def _chain_from_text(text: str, source: str) -> Chain:
-    import yaml
+    from ..io._yamlfile import parse_yaml
 
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or type(exc).__name__
-        raise OptivibError(f"{source}: not valid YAML ({problem}{where})") from None
+    data = parse_yaml(text, source)
     if not isinstance(data, dict):
         raise OptivibError(f"{source}: expected a mapping with keys name, convention, units, links "
                            "(see optivib.kinematics)")

@@ -92,15 +92,9 @@ class RecordSummary:
 
 
 def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
+    from ..io._tables import package_versions
 
-    out = {}
-    for name in ("optivib", "geocompy", "pyserial", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            out[name] = None
-    return out
+    return package_versions(("optivib", "geocompy", "pyserial", "numpy"))
 
 
 def record_station(station, out_csv, *, duration_s: float | None = None, stop_event: threading.Event | None = None,
