@@ -34,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "fuse-imu": ("optivib.cli._fuse_imu", "fuse_imu", "Fuse vision displacement with an accelerometer (Kalman filter + RTS smoother)."),
     "kinematics": ("optivib.cli._kinematics", "kinematics", "TCP pose from joint encoders (D-H forward kinematics)."),
     "reference": ("optivib.cli._reference", "reference", "Reference TCP: encoders + kinematic model + IMU vibration."),
+    "fuse": ("optivib.cli._fuse", "fuse", "Fuse 6-DOF pose sources (confidence-weighted, with fallback); errors against a reference."),
+    "pose": ("optivib.cli._pose", "pose", "6-DOF marker pose per frame (PnP, flip resolved, covariance)."),
 }
 
 

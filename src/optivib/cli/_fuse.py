@@ -1,0 +1,221 @@
+"""``optivib fuse``: confidence-weighted fusion of redundant 6-DOF pose sources with the fallback
+logic of Mäkinen et al. (Fig. 4), and their errors against a reference (thin wrapper over
+:func:`optivib.pose.read_trajectory`, :func:`optivib.pose.align_trajectories`,
+:func:`optivib.pose.weights_from_reference` / :func:`~optivib.pose.weights_from_covariance`,
+:func:`optivib.pose.fuse` and :func:`optivib.pose.pose_errors`)."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import logging
+import math
+
+import click
+
+from .._errors import OptivibError
+
+logger = logging.getLogger(__name__)
+
+FORMATS = ("auto", "tum", "kitti", "motive", "csv")
+#: fused.csv columns before the per-source ``used_<name>`` columns
+FUSED_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw", "state", "sigma_x_m", "sigma_y_m",
+                 "sigma_z_m", "sigma_rx_rad", "sigma_ry_rad", "sigma_rz_rad")
+OUTPUTS = ("fused.csv", "errors.md", "errors.json", "transitions.csv", "trajectories.png", "dof.png")
+
+
+def _nonneg_time(ctx, param, value):
+    if value is not None and not (value >= 0):  # inf allowed (no limit), NaN and negatives not
+        raise OptivibError(f"{param.opts[0]} {value:g}: expected a time >= 0 in s")
+    return value
+
+
+def _g(v: float) -> str:
+    return f"{float(v):.10g}" if math.isfinite(v) else ""
+
+
+def _span(traj) -> str:
+    t = traj.t_s[traj.valid]
+    return f"{t[0]:.6g} to {t[-1]:.6g} s" if t.size else "no valid sample"
+
+
+def _read_all(paths, reference, fmt):
+    from ..pose import read_trajectory
+
+    ref = read_trajectory(reference, format=fmt)
+    ref = dataclasses.replace(ref, name=ref.name or "reference")
+    sources, seen = [], {ref.name.upper()}
+    for k, p in enumerate(paths):
+        s = read_trajectory(p, format=fmt)
+        name = s.name or f"source{k + 1}"
+        base, i = name, 2
+        while name.upper() in seen:  # same file stem twice (or as the reference): make it unique
+            name, i = f"{base}{i}", i + 1
+        seen.add(name.upper())
+        sources.append(dataclasses.replace(s, name=name))
+    return sources, ref
+
+
+def _auto_max_age(sources) -> float:
+    """1.5 x the longest median interval between valid samples: a source is unavailable once it has
+    missed more than about two samples."""
+    import numpy as np
+
+    dts = [float(np.median(np.diff(s.t_s[s.valid]))) for s in sources if s.valid.sum() > 1]
+    return 1.5 * max(dts) if dts else math.inf
+
+
+def _check_overlap(sources, ref):
+    tr = ref.t_s[ref.valid]
+    if tr.size < 2:
+        raise OptivibError(f"reference {ref.name}: {tr.size} valid samples; expected at least 2")
+    for s in sources:
+        ts = s.t_s[s.valid]
+        if not ts.size:
+            raise OptivibError(f"source {s.name} ({s.meta.get('path', '')}): no valid sample")
+        if not ((ts >= tr[0]) & (ts <= tr[-1])).any():
+            raise OptivibError(f"source {s.name} ({_span(s)}) never overlaps the reference {ref.name} "
+                               f"({_span(ref)}) in time; check the clocks or the files")
+
+
+@click.command("fuse", context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("sources", nargs=-1, required=True, metavar="SOURCE...")
+@click.option("--reference", "reference", required=True, metavar="REF",
+              help="Reference trajectory (e.g. encoders + kinematic model); weights and errors are against it.")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="auto", show_default=True,
+              help="Format of all trajectory files (auto: from the content).")
+@click.option("--weights", "weights_from", type=click.Choice(("reference", "covariance")), default="reference",
+              show_default=True,
+              help="Per-DOF error variances from the errors against the reference over the calibration window "
+                   "(as the paper), or from each source's own covariance.")
+@click.option("--calibration-window", "window", type=float, nargs=2, default=None, metavar="T0 T1",
+              help="Time window for the reference-based variances, s [default: all overlapping samples].")
+@click.option("--max-age", "max_age", type=float, default=None, metavar="S", callback=_nonneg_time,
+              help="A source whose nearest valid sample is more than S seconds away is unavailable (stale) "
+                   "[default: 1.5 x the longest median sample interval of the sources; 'inf' never].")
+@click.option("--max-gap", "max_gap", type=float, default=None, metavar="S", callback=_nonneg_time,
+              help="A source is unavailable inside gaps between its samples longer than S seconds (dropout) "
+                   "[default: --max-age: never interpolate across a missing sample].")
+@click.option("--align-frames", is_flag=True,
+              help="First map each source into the reference frame (time-matched rigid fit of the positions).")
+@click.option("--scale", is_flag=True, help="With --align-frames: also fit a scale (monocular SLAM).")
+@click.option("-o", "--output", "output", required=True, metavar="OUTDIR", help="Output folder (created if needed).")
+def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_frames, scale, output):
+    """Fuse 6-DOF pose sources (confidence-weighted, with fallback); errors against a reference.
+
+    Per sample of the common time base (every time of every source), the
+    available sources are combined: all -> FUSED (per-DOF weights
+    (1/s_i^2)/sum_j(1/s_j^2); orientations by a weighted mean on SO(3));
+    some -> their weighted mean ("A+B"); one -> it ("A_ONLY"); none -> HALT.
+
+    Writes to OUTDIR: fused.csv (t_s, x_m, y_m, z_m, qx, qy, qz, qw, state,
+    sigma_x_m .. sigma_rz_rad, used_<source>), errors.md and errors.json (mean,
+    max and RMS absolute errors per DOF of each source and the fused pose,
+    mm and deg; the weights), transitions.csv (t_s, from_state, to_state),
+    trajectories.png and dof.png.
+
+    \b
+    Examples:
+      optivib fuse slam.txt marker.csv --reference tcp.csv --align-frames -o fused
+      optivib fuse a.csv b.csv --reference ref.csv --calibration-window 0 30 --max-age 0.05 -o out
+    """
+    from ..io import atomic_path, atomic_write, ensure_output_dir
+    from ..io._tables import package_versions
+    from ..pose import (align_trajectories, errors_markdown, fuse as fuse_sources, pose_errors,
+                        weights_from_covariance, weights_from_reference)
+    from ..report._pose_plots import plot_pose_dof, plot_pose_trajectories
+
+    if scale and not align_frames:
+        raise OptivibError("--scale: only used with --align-frames")
+    if window is not None and not (all(math.isfinite(v) for v in window) and window[0] < window[1]):
+        raise OptivibError(f"--calibration-window {window[0]:g} {window[1]:g}: expected finite T0 < T1 in s")
+    if window is not None and weights_from != "reference":
+        raise OptivibError("--calibration-window: only used with --weights reference")
+
+    # all computation first: a bad input leaves no output behind
+    srcs, ref = _read_all(sources, reference, fmt)
+    _check_overlap(srcs, ref)
+    alignment = {}
+    if align_frames:
+        aligned = []
+        for s in srcs:
+            fit = align_trajectories(s, ref, scale=scale)
+            aligned.append(fit.apply_trajectory(s, frame=ref.frame))
+            alignment[s.name] = {"method": fit.method, "rms_m": float(fit.rms_m), "max_m": float(fit.max_m),
+                                 "n": int(fit.n), "scale": float(fit.scale),
+                                 "R": [[float(x) for x in row] for row in fit.R],
+                                 "t_m": [float(x) for x in fit.t_m]}
+            logger.info("aligned %s to %s: RMS %.4g m over %d samples", s.name, ref.name, fit.rms_m, fit.n)
+        srcs = aligned
+    if weights_from == "reference":
+        weights = weights_from_reference(srcs, ref, window=window)
+    else:
+        weights = weights_from_covariance(srcs)
+    if max_age is None:
+        max_age = _auto_max_age(srcs)
+        logger.info("--max-age %.6g s (1.5 x the longest median sample interval)", max_age)
+    if max_gap is None and not math.isinf(max_age):
+        # never interpolate across a missing sample: that would blend in a pose from the far side of a dropout
+        max_gap = max_age
+    fused = fuse_sources(srcs, weights=weights, max_age_s=None if math.isinf(max_age) else max_age,
+                         max_gap_s=None if max_gap is None or math.isinf(max_gap) else max_gap)
+    tables = [pose_errors(s, ref) for s in srcs]
+    if fused.traj.valid.any():
+        tables.append(pose_errors(fused.traj, ref))
+    fig_traj = plot_pose_trajectories(srcs, ref, fused=fused.traj)
+    fig_dof = plot_pose_dof(fused, srcs, ref)
+
+    out = ensure_output_dir(output)
+    with contextlib.ExitStack() as stack:
+        f = stack.enter_context(atomic_write(out / "fused.csv"))
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow([*FUSED_COLUMNS, *(f"used_{n}" for n in fused.names)])
+        tr, sig = fused.traj, fused.sigma
+        for k in range(tr.n):
+            pose = ([f"{v:.9f}" for v in tr.position_m[k]] + [f"{v:.9f}" for v in tr.quat_xyzw[k]]
+                    if tr.valid[k] else [""] * 7)
+            w.writerow([f"{tr.t_s[k]:.9f}", *pose, fused.state[k], *(_g(v) for v in sig[k]),
+                        *(str(int(u)) for u in fused.sources_used[k])])
+
+        f = stack.enter_context(atomic_write(out / "transitions.csv"))
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["t_s", "from_state", "to_state"])
+        w.writerows([f"{t:.9f}", a, b] for t, a, b in fused.transitions)
+
+        f = stack.enter_context(atomic_write(out / "errors.md"))
+        f.write(f"# Pose errors against {ref.name}\n\n")
+        f.write(f"Weights ({weights.method}"
+                + (f", calibration window {window[0]:g} to {window[1]:g} s" if window else "") + "):\n\n")
+        f.write(weights.to_markdown() + "\n")
+        f.write(errors_markdown(tables))
+        f.write("\nStates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fused.state_fraction().items()) + "\n")
+
+        f = stack.enter_context(atomic_write(out / "errors.json"))
+        record = {
+            "command": "fuse",
+            "sources": [str(p) for p in sources],
+            "reference": str(reference),
+            "format": fmt,
+            "align_frames": align_frames,
+            "alignment": alignment or None,
+            "max_age_s": None if math.isinf(max_age) else max_age,
+            "max_gap_s": None if max_gap is None or math.isinf(max_gap) else max_gap,
+            "weights": weights.to_dict(),
+            "errors": [t.to_dict() for t in tables],
+            "state_fraction": fused.state_fraction(),
+            "n_transitions": len(fused.transitions),
+            "units": {"position": "mm", "orientation": "deg (rotation-vector error log(R R_ref^T) components)"},
+            "versions": package_versions(("optivib", "numpy", "scipy", "matplotlib")),
+        }
+        json.dump(record, f, indent=2, allow_nan=False)
+        f.write("\n")
+
+        for fig, fname in ((fig_traj, "trajectories.png"), (fig_dof, "dof.png")):
+            png = stack.enter_context(atomic_path(out / fname))
+            fig.savefig(png, format="png", dpi=120)
+
+    click.echo(errors_markdown(tables).rstrip())
+    click.echo("states: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fused.state_fraction().items()))
+    logger.info("wrote %s to %s", ", ".join(OUTPUTS), out)
