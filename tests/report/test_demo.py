@@ -273,3 +273,16 @@ def test_cli_compare_on_the_demo_files(demo, tmp_path, capsys):
     assert abs(stats["offset"]["offset_s"] - res.sensors.true_offset_s) < 1e-3
     assert stats["statistics"]["correlation"] > 0.999
     assert stats["vision"]["sign"] == -1
+
+
+def test_six_dof_fusion_section(demo):
+    res, _, _ = demo
+    scene, pose = res.pose
+    for key in ("pose_trajectories_png", "pose_dof_png"):
+        assert res.files[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    e = pose.errors_both
+    assert np.all(e["fused"].rms <= np.minimum(e["slam"].rms, e["marker"].rms) * 1.02)  # see tests/pose
+    md = res.files["summary"].read_text(encoding="utf-8")
+    assert "## 6-DOF TCP pose" in md and "HALT" in md
+    record = json.loads(res.files["json"].read_text())
+    assert record["pose"]["lever_m"] == pytest.approx(list(pose.lever.l_m))

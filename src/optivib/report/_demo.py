@@ -299,6 +299,8 @@ class DemoResult:
     sensors : SensorDemo
         The contact-sensor part: reference TCP, clock offset, comparison, fusion
         (:mod:`optivib.report._demo_sensors`).
+    pose : (PoseScene, CraneFusionResult)
+        The 6-DOF part: the synthetic crane scene and its calibration and fusion.
     """
 
     outdir: Path
@@ -317,6 +319,7 @@ class DemoResult:
     timing_s: dict = field(default_factory=dict)
     measure: object = None
     sensors: object = None
+    pose: object = None
 
 
 def _nearest(f_found: np.ndarray, f_true: np.ndarray) -> np.ndarray:
@@ -444,12 +447,18 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     sensors = run_sensor_demo(c, out, files["targets"], seed=seed)
     files.update(sensors.files)
     timing["sensors_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    from ._demo_sensors import run_pose_demo
+
+    pose_scene, pose, pose_files = run_pose_demo(out, seed=seed)
+    files.update(pose_files)
+    timing["pose_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_all
 
     result = DemoResult(outdir=out, files=files, config=c, seed=int(seed), comparison_mm=cmp_mm,
                         comparison_px=cmp_px, modal_f_hz=c.modal_f_hz, peaks=peaks, true_peaks=true_peaks,
                         matched_f_hz=matched, spectrum=spec, crlb_px=crlb, crlb_window_px=crlb_window,
-                        timing_s=timing, measure=res, sensors=sensors)
+                        timing_s=timing, measure=res, sensors=sensors, pose=(pose_scene, pose))
     files["summary"] = out / "summary.md"
     files["json"] = out / "demo.json"
     with atomic_write(files["summary"]) as f:
@@ -560,6 +569,10 @@ def _summary_markdown(r: DemoResult, scene) -> str:
         from ._demo_sensors import sensor_markdown
 
         lines += sensor_markdown(r.sensors, c)
+    if r.pose is not None:
+        from ._demo_sensors import pose_markdown
+
+        lines += pose_markdown(*r.pose)
     lines += [
         "## Settings",
         "",
@@ -667,6 +680,11 @@ def _json_record(r: DemoResult) -> dict:
                                           for k in ("n", "mean", "rms", "std", "max_abs", "correlation")},
             "errors_vs_truth_mm": r.sensors.errors_mm, "imu_vibration_errors_mm": r.sensors.vib_errors_mm,
             "fused_sigma_honesty": r.sensors.fused_sigma_honesty, "fusion_nis_mean": r.sensors.nis_mean},
+        "pose": None if r.pose is None else {
+            "icp_rms_m": {k: f.rms_m for k, f in r.pose[1].icp_fits.items()},
+            "lever_m": r.pose[1].lever.l_m, "variance_ratio": r.pose[1].variance_ratio,
+            "rms_both_available": {k: e.rms for k, e in r.pose[1].errors_both.items()},
+            "transitions": r.pose[1].fused.transitions},
         "files": {k: v.name for k, v in r.files.items()},
         "versions": versions(),
     })

@@ -240,3 +240,58 @@ def sensor_markdown(s: SensorDemo, config) -> list[str]:
         "`fused.csv`: the fused displacement with σ and the truth.",
         "",
     ]
+
+
+def run_pose_demo(out: Path, *, seed: int = 0):
+    """The 6-DOF part: the synthetic crane scene through frame calibration, weights and fusion with fallback.
+
+    Writes ``pose_trajectories.png`` and ``pose_dof.png``; returns ``(scene, result, files)``.
+    """
+    from ..synth._crane import crane_pose_scene, run_crane_fusion
+    from ._pose_plots import plot_pose_dof, plot_pose_trajectories
+
+    scene = crane_pose_scene(seed=seed)
+    res = run_crane_fusion(scene)
+    files = {"pose_trajectories_png": out / "pose_trajectories.png", "pose_dof_png": out / "pose_dof.png"}
+    plot_pose_trajectories(res.aligned, scene.reference, fused=res.fused.traj, path=files["pose_trajectories_png"],
+                           title="TCP: SLAM, marker (after frame calibration and lever arm), fused, reference")
+    plot_pose_dof(res.fused, res.aligned, scene.reference, path=files["pose_dof_png"],
+                  title="6 DOF over time (fallback shaded)")
+    return scene, res, files
+
+
+def pose_markdown(scene, res) -> list[str]:
+    """The report section of the 6-DOF fusion."""
+    from collections import Counter
+
+    from ..pose import errors_markdown
+
+    f = scene.frames
+    states = Counter(res.fused.state)
+    return [
+        "## 6-DOF TCP pose: two visual sources fused (Mäkinen et al.)",
+        "",
+        f"A 6-DOF TCP runs the paper's test path ({f['duration_s']:g} s: rectangle laps, closer to the wall, laps, "
+        f"back) at {f['rate_hz']:g} Hz, seen by a SLAM-like source in its own map frame and a marker on the TCP "
+        "(lever arm) in a mocap frame, with noise per DOF and dropouts; the reference has encoder-like noise. "
+        "Frames by Umeyama (then ICP, Table II), the lever arm with the frame, weights from the reference "
+        "over the first 20 s (Table III), confidence-weighted fusion with fallback.",
+        "",
+        f"* ICP RMS: SLAM {1000 * res.icp_fits['slam'].rms_m:.2f} mm, marker {1000 * res.icp_fits['marker'].rms_m:.2f} "
+        "mm (its own points: the lever arm swings them)",
+        f"* lever arm ({', '.join(f'{1000 * v:.1f}' for v in res.lever.l_m)}) ± "
+        f"({', '.join(f'{1000 * v:.1f}' for v in res.lever.sigma_l_m)}) mm, true "
+        f"({', '.join(f'{1000 * v:.0f}' for v in f['lever_m'])}) mm",
+        "* states: " + ", ".join(f"{k} {v}" for k, v in states.items()) + "; transitions: "
+        + "; ".join(f"{t:.2f} s {a} → {b}" for t, a, b in res.fused.transitions),
+        "* measured / predicted fused variance per DOF: " + ", ".join(f"{v:.2f}" for v in res.variance_ratio),
+        "",
+        res.weights.to_markdown(),
+        "",
+        "Errors against the truth where both sources were available:",
+        "",
+        errors_markdown([res.errors_both[k] for k in ("slam", "marker", "fused")]),
+        "",
+        "`pose_trajectories.png` (Fig. 5), `pose_dof.png` (Figs. 6-8).",
+        "",
+    ]
