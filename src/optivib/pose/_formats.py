@@ -134,18 +134,7 @@ def read_tum(path, *, name: str | None = None, frame: str = "slam") -> Trajector
         Wrong number of fields or a non-numeric field (naming line and column), times not strictly
         increasing, empty file.
     """
-    text = _read_text(path)
-    rows, lines = [], []
-    for i, raw in enumerate(text.splitlines(), 1):
-        s = raw.strip()
-        if not s or s.startswith("#"):
-            continue
-        f = s.split()
-        if len(f) != 8:
-            raise OptivibError(f"{path}: line {i}: expected 8 fields ({_TUM_FIELDS}), got {len(f)}")
-        rows.append([_num(c, path, i, j + 1, _TUM_FIELDS.split()[j]) for j, c in enumerate(f)])
-        lines.append(i)
-    a = np.array(rows, float).reshape(-1, 8)
+    a, lines = _numeric_lines(path, 8, _TUM_FIELDS, lambda j: _TUM_FIELDS.split()[j])
     return _build(path, "tum", a[:, 0], a[:, 1:4], a[:, 4:8], lines, name=name, frame=frame,
                   default_name=Path(path).stem)
 
@@ -171,22 +160,33 @@ def write_tum(path, traj: Trajectory, *, invalid: str = "skip") -> None:
             fh.write(f"{traj.t_s[k]:.9f} " + " ".join(_f(v, ".9f") for v in vals) + "\n")
 
 
-# ----------------------------------------------------------------------------- KITTI
-def _read_times(times_path) -> tuple[np.ndarray, list[int]]:
-    text = _read_text(times_path)
-    ts, lines = [], []
+def _numeric_lines(path, n_fields: int, what: str, names):
+    """``(rows (k, n_fields) float array, file line numbers)`` of a whitespace-separated numeric text file.
+
+    Blank lines and ``#`` comments are skipped; a line with another number of fields, or a field that is
+    not a number, is an error naming the line (and the column, ``names(j)``).
+    """
+    text = _read_text(path)
+    rows, lines = [], []
     for i, raw in enumerate(text.splitlines(), 1):
         s = raw.strip()
         if not s or s.startswith("#"):
             continue
         f = s.split()
-        if len(f) != 1:
-            raise OptivibError(f"{times_path}: line {i}: expected 1 field (time, s), got {len(f)}")
-        ts.append(_num(f[0], times_path, i, 1, "time"))
+        if len(f) != n_fields:
+            raise OptivibError(f"{path}: line {i}: expected {n_fields} field{'s' if n_fields > 1 else ''} "
+                               f"({what}), got {len(f)}")
+        rows.append([_num(c, path, i, j + 1, names(j)) for j, c in enumerate(f)])
         lines.append(i)
-    if not ts:
+    return np.array(rows, float).reshape(-1, n_fields), lines
+
+
+# ----------------------------------------------------------------------------- KITTI
+def _read_times(times_path) -> tuple[np.ndarray, list[int]]:
+    a, lines = _numeric_lines(times_path, 1, "time, s", lambda j: "time")
+    if not lines:
         raise OptivibError(f"{times_path}: no times found (empty file?)")
-    return np.array(ts, float), lines
+    return a[:, 0], lines
 
 
 def read_kitti(path, times_path, *, name: str | None = None, frame: str = "slam",
@@ -212,16 +212,10 @@ def read_kitti(path, times_path, *, name: str | None = None, frame: str = "slam"
     """
     from scipy.spatial.transform import Rotation
 
-    text = _read_text(path)
+    a, all_lines = _numeric_lines(path, 12, "row-major 3x4 [R|t]", lambda j: f"[R|t] element {j + 1}")
     rows, lines = [], []
-    for i, raw in enumerate(text.splitlines(), 1):
-        s = raw.strip()
-        if not s or s.startswith("#"):
-            continue
-        f = s.split()
-        if len(f) != 12:
-            raise OptivibError(f"{path}: line {i}: expected 12 fields (row-major 3x4 [R|t]), got {len(f)}")
-        v = np.array([_num(c, path, i, j + 1, f"[R|t] element {j + 1}") for j, c in enumerate(f)]).reshape(3, 4)
+    for i, flat in zip(all_lines, a):
+        v = flat.reshape(3, 4)
         if np.all(np.isfinite(v)):
             R = v[:, :3]
             err = float(np.max(np.abs(R.T @ R - np.eye(3))))
