@@ -72,8 +72,9 @@ def _g(v: float) -> str:
 
 @click.command("spectrum", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("targets_csv", metavar="TARGETS_CSV")
-@click.option("--column", default="dy_mm", show_default=True, metavar="NAME",
-              help="Column to analyse; its unit comes from the suffix (_mm, _px, _m).")
+@click.option("--column", default=None, metavar="NAME",
+              help="Column to analyse; its unit comes from the suffix (_mm, _px, _m) "
+                   "[default: dy_mm; dy_px with --per-point].")
 @click.option("--target", default=None, metavar="NAME", help="Target name (required if the file holds several).")
 @click.option("--window", type=click.Choice(WINDOWS), default="hann", show_default=True,
               help="Window of the FFT and the Welch segments.")
@@ -101,10 +102,22 @@ def _g(v: float) -> str:
               help="End of the decay window, s [default: where the envelope reaches the noise floor].")
 @click.option("--damping-bandwidth", type=float, default=None, metavar="HZ", callback=_positive_frequency,
               help="Width of the band-pass around each mode, Hz [default: from the peak spacing].")
+@click.option("--per-point", "per_point", is_flag=True,
+              help="TARGETS_CSV is a points.csv: spectrum of every point, the peaks common to the points and "
+                   "the operating deflection shape; writes per_point_peaks.csv, common_peaks.csv, ods.csv, "
+                   "ods.png, spectrum.json.")
+@click.option("--at-frequency", "at_frequency", type=float, default=None, metavar="HZ", callback=_frequency,
+              help="With --per-point: frequency of the deflection shape, Hz [default: the strongest common peak].")
+@click.option("--video", default=None, metavar="VIDEO",
+              help="With --per-point: video (or image sequence) whose first frame is the background of ods.png.")
+@click.option("--fps", "fps_hz", type=float, default=None, metavar="HZ", callback=_positive_frequency,
+              help="With --per-point: true frame rate, Hz; times become frame / HZ (for high-speed clips "
+                   "tracked at a nominal container rate).")
 @click.option("-o", "--output", "output", required=True, metavar="OUTDIR",
               help="Output folder (created if needed).")
 def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
-             resample, min_prominence, damping, damping_f, decay_start, decay_stop, damping_bandwidth, output):
+             resample, min_prominence, damping, damping_f, decay_start, decay_stop, damping_bandwidth,
+             per_point, at_frequency, video, fps_hz, output):
     """Amplitude spectrum, ASD and dominant peaks of one column of TARGETS_CSV.
 
     Writes to OUTDIR: spectrum.csv (single FFT: f_hz, amplitude_<unit>,
@@ -121,10 +134,19 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
     t_stop_s, n_cycles, amplitude_<unit>, consistent) and decay.png; the
     results also go to spectrum.json and stdout.
 
+    With --per-point, TARGETS_CSV is a points.csv: writes
+    per_point_peaks.csv (target, point, x_px, y_px, rank, f_hz,
+    amplitude_<unit>), common_peaks.csv (rank, f_hz, relative_amplitude,
+    n_points), ods.csv (target, point, x_px, y_px, amplitude_<unit>,
+    phase_deg, sigma_amplitude_<unit>, sigma_phase_deg, at the frequency),
+    ods.png (arrows on the first frame of --video, or a blank canvas) and
+    spectrum.json.
+
     \b
     Examples:
       optivib spectrum run/targets.csv --column dy_mm --fmax 30 -o run/spectrum
       optivib spectrum run/targets.csv --column dy_px --damping --decay-start 42.5 -o run/spectrum
+      optivib spectrum run/points.csv --per-point --video clip.mp4 -o run/ods
     """
     from ..io import atomic_path, atomic_write, ensure_output_dir
     from ..report._spectrum_plots import plot_decay, plot_spectrum
@@ -134,6 +156,18 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
         raise OptivibError(f"--min-prominence {min_prominence:g}: expected a positive ratio")
     if fmin is not None and fmax is not None and fmin >= fmax:
         raise OptivibError(f"--fmin {fmin:g} --fmax {fmax:g}: expected fmin < fmax")
+    if per_point:
+        for opt, v in (("--damping", damping), ("--damping-f", damping_f), ("--decay-start", decay_start),
+                       ("--decay-stop", decay_stop), ("--damping-bandwidth", damping_bandwidth)):
+            if v:
+                raise OptivibError(f"{opt}: not available with --per-point")
+        _per_point(targets_csv, column or "dy_px", target, window, nperseg, n_peaks, fmin, fmax, resample,
+                   min_prominence, at_frequency, video, fps_hz, output)
+        return
+    for opt, v in (("--at-frequency", at_frequency), ("--video", video), ("--fps", fps_hz)):
+        if v is not None:
+            raise OptivibError(f"{opt}: only used with --per-point")
+    column = column or "dy_mm"
     damping = damping or bool(damping_f)
     if not damping:
         for opt, v in (("--decay-start", decay_start), ("--decay-stop", decay_stop),
@@ -217,6 +251,105 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
                        f"{d.t_stop_s:>9.3f}  {d.n_cycles:>8.1f}  {'yes' if d.consistent else 'NO'}")
     logger.info("wrote spectrum.csv, spectrum_welch.csv, peaks.csv, spectrum.json, spectrum.png%s to %s",
                 ", damping.csv, decay.png" if damping else "", out)
+
+
+def _per_point(points_csv, column, target, window, nperseg, n_peaks, fmin, fmax, resample, min_prominence,
+               at_frequency, video, fps_hz, output) -> None:
+    """``--per-point``: per-point peaks, common peaks and the operating deflection shape (ods.csv, ods.png)."""
+    from ..io import atomic_path, atomic_write, ensure_output_dir
+    from ..io._tables import package_versions
+    from ..report._ods_plots import plot_ods
+    from ..signal import operating_deflection_shape, per_point_spectra
+
+    # all computation first: a bad input leaves no output folder behind
+    pps = per_point_spectra(points_csv, column=column, target=target, window=window, nperseg=nperseg,
+                            n_peaks=n_peaks, f_min_hz=fmin, f_max_hz=fmax, min_prominence=min_prominence,
+                            resample=resample, fs_hz=fps_hz)
+    if at_frequency is not None and not 0 < at_frequency < pps.nyquist_hz:
+        raise OptivibError(f"--at-frequency {at_frequency:g}: expected a frequency between 0 and "
+                           f"{pps.nyquist_hz:.6g} Hz (fs/2)")
+    ods = operating_deflection_shape(pps, at_frequency)
+    background = None
+    if video is not None:
+        from ..io import open_video
+
+        with open_video(video, fps_hz=fps_hz) as src:
+            background = src.first().image
+    base = column.split("_")[0]
+    direction = (1.0, 0.0) if base in ("dx", "x") else (0.0, 1.0)
+    label = f"{Path(points_csv).name}: {column}" + (f" (target {target})" if target else "")
+    ref = pps.points[ods.reference]
+    fig = plot_ods(ods, background, direction=direction,
+                   title=f"{label}: deflection shape at {ods.f_hz:.5g} Hz, {len(pps)} points, reference point "
+                         f"{ref.point}")
+
+    unit = pps.unit
+    amp_col = _unit_name("amplitude", unit)
+    out = ensure_output_dir(output)
+    with contextlib.ExitStack() as stack:
+        f = stack.enter_context(atomic_write(out / "per_point_peaks.csv"))
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["target", "point", "x_px", "y_px", "rank", "f_hz", amp_col])
+        for p in pps.points:
+            for i, (fk, ak) in enumerate(zip(p.peaks.f_hz, p.peaks.amplitude)):
+                w.writerow([p.target or "", p.point, _g(p.x_px), _g(p.y_px), str(i + 1), _g(fk), _g(ak)])
+
+        f = stack.enter_context(atomic_write(out / "common_peaks.csv"))
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["rank", "f_hz", "relative_amplitude", "n_points"])
+        w.writerows([str(i + 1), _g(fk), _g(ak), str(int(nk))] for i, (fk, ak, nk) in
+                    enumerate(zip(pps.common_f_hz, pps.common_relative_amplitude, pps.common_n_points)))
+
+        f = stack.enter_context(atomic_write(out / "ods.csv"))
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["target", "point", "x_px", "y_px", amp_col, "phase_deg", _unit_name("sigma_amplitude", unit),
+                    "sigma_phase_deg"])
+        for i in range(len(ods)):
+            w.writerow([ods.target[i] or "", ods.point[i], _g(ods.x_px[i]), _g(ods.y_px[i]), _g(ods.amplitude[i]),
+                        _g(ods.phase_deg[i]), _g(ods.sigma_amplitude[i]), _g(ods.sigma_phase_deg[i])])
+
+        f = stack.enter_context(atomic_write(out / "spectrum.json"))
+        record = {
+            "command": "spectrum --per-point",
+            "input": str(points_csv),
+            "column": column,
+            "target": target,
+            "unit": unit,
+            "fs_hz": pps.fs_hz,
+            "fps_override_hz": fps_hz,
+            "n_points": len(pps),
+            "window": pps.window,
+            "n_peaks": n_peaks,
+            "f_min_hz": fmin,
+            "f_max_hz": fmax,
+            "min_prominence": min_prominence,
+            "resample": resample,
+            "common_peak_method": pps.method,
+            "common_peaks_hz": [float(v) for v in pps.common_f_hz],
+            "ods_f_hz": ods.f_hz,
+            "ods_f_hz_requested": at_frequency,
+            "reference": {"target": ref.target, "point": ref.point},
+            "video": None if video is None else str(video),
+            "versions": package_versions(("optivib", "numpy", "scipy", "matplotlib")),
+        }
+        json.dump(record, f, indent=2, allow_nan=False)
+        f.write("\n")
+
+        png = stack.enter_context(atomic_path(out / "ods.png"))
+        fig.savefig(png, format="png", dpi=120)
+
+    click.echo(f"common peaks ({pps.method}):")
+    click.echo(f"{'rank':>4}  {'f_hz':>12}  {'relative':>9}  {'n_points':>8}")
+    for i, (fk, ak, nk) in enumerate(zip(pps.common_f_hz, pps.common_relative_amplitude, pps.common_n_points)):
+        click.echo(f"{i + 1:>4}  {fk:>12.6f}  {ak:>9.3f}  {nk:>8d}")
+    click.echo("")
+    click.echo(f"deflection shape at {ods.f_hz:.6g} Hz (reference point {ref.point}):")
+    click.echo(f"{'target':>10}  {'point':>6}  {'x_px':>9}  {'y_px':>9}  {amp_col:>14}  {'phase_deg':>9}  "
+               f"{'sigma_deg':>9}")
+    for i in range(len(ods)):
+        click.echo(f"{(ods.target[i] or ''):>10}  {ods.point[i]:>6}  {ods.x_px[i]:>9.2f}  {ods.y_px[i]:>9.2f}  "
+                   f"{ods.amplitude[i]:>14.6g}  {ods.phase_deg[i]:>9.2f}  {ods.sigma_phase_deg[i]:>9.2g}")
+    logger.info("wrote per_point_peaks.csv, common_peaks.csv, ods.csv, ods.png, spectrum.json to %s", out)
 
 
 def _estimate_dampings(series, peaks, damping_f, decay_start, decay_stop, bandwidth_hz) -> list:

@@ -5,8 +5,11 @@ Everything takes an explicit sampling rate ``fs_hz`` (or uniform times ``t_s``) 
 
 from ._damping import Damping, estimate_damping
 from ._peaks import Peaks, find_peaks
+from ._per_point import (OperatingShape, PerPointSpectra, PointSpectrum, operating_deflection_shape,
+                         per_point_spectra)
 from ._series import Series, load_series, unit_from_column
 from ._spectrum import Spectrum, amplitude_spectrum
 
-__all__ = ["Damping", "Peaks", "Series", "Spectrum", "amplitude_spectrum", "estimate_damping", "find_peaks",
-           "load_series", "unit_from_column"]
+__all__ = ["Damping", "OperatingShape", "Peaks", "PerPointSpectra", "PointSpectrum", "Series", "Spectrum",
+           "amplitude_spectrum", "estimate_damping", "find_peaks", "load_series", "operating_deflection_shape",
+           "per_point_spectra", "unit_from_column"]

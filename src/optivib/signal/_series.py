@@ -201,6 +201,15 @@ def load_series(csv_path: str | os.PathLike, column: str = "dy_mm", target: str 
     elif target is not None:
         raise OptivibError(f"{path}: no 'target' column, so target {target!r} cannot be selected")
 
+    t, v, ok = _parse_rows(rows, path, i_t, i_v, i_valid, column)
+    where = f"{path}" + (f" target {chosen!r}" if chosen is not None else "")
+    t, v, ok, fs_hz, n_filled, resampled = _uniform(t, v, ok, where=where, column=column, resample=resample)
+    return Series(t_s=t, values=v, valid=ok, fs_hz=fs_hz, column=column, unit=unit_from_column(column),
+                  target=chosen, source=str(path), n_interpolated=n_filled, resampled=bool(resampled))
+
+
+def _parse_rows(rows, path: Path, i_t: int, i_v: int, i_valid: int | None, column: str):
+    """``t``, ``v`` and the validity mask (``valid`` flag and finite value and time) of ``rows``."""
     n_rows = len(rows)
     t = np.empty(n_rows)
     v = np.empty(n_rows)
@@ -215,9 +224,16 @@ def load_series(csv_path: str | os.PathLike, column: str = "dy_mm", target: str 
             elif flag not in _TRUE:
                 raise OptivibError(f"{path} line {line}: column 'valid' is {r[i_valid]!r}; expected 1 or 0")
     ok &= np.isfinite(v) & np.isfinite(t)
+    return t, v, ok
 
+
+def _uniform(t: np.ndarray, v: np.ndarray, ok: np.ndarray, *, where: str, column: str, resample: str = "linear"):
+    """Check, sort, trim, gap-fill and (if irregular) resample one record, as :func:`load_series` describes.
+
+    Returns ``(t, v, ok, fs_hz, n_filled, resampled)``; errors name ``where``.
+    """
+    n_rows = int(t.shape[0])
     n_valid = int(np.count_nonzero(ok))
-    where = f"{path}" + (f" target {chosen!r}" if chosen is not None else "")
     if n_valid < MIN_VALID_SAMPLES:
         raise OptivibError(f"{where}: only {n_valid} valid samples in {column!r}; "
                            f"at least {MIN_VALID_SAMPLES} are needed")
@@ -271,8 +287,7 @@ def load_series(csv_path: str | os.PathLike, column: str = "dy_mm", target: str 
         # regular: the mean interval is the better estimate, as it is not biased by timestamps
         # rounded on writing (the median of 1 us-rounded 60 Hz intervals is off by up to 3e-5)
         fs_hz = (t.shape[0] - 1) / (t[-1] - t[0])
-    return Series(t_s=t, values=v, valid=ok, fs_hz=fs_hz, column=column, unit=unit_from_column(column),
-                  target=chosen, source=str(path), n_interpolated=n_filled, resampled=bool(resampled))
+    return t, v, ok, float(fs_hz), n_filled, bool(resampled)
 
 
 def _read_csv(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
