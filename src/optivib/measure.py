@@ -34,7 +34,8 @@ class MeasureResult:
 
 def measure_video(source, outdir, *, target_type: str = "checkerboard", board_size: tuple[int, int] | None = None,
                   square_size_mm: float | None = None, roi=None, target_name: str | Sequence[str] = "marker",
-                  circle_options: dict | None = None, references: Sequence[str] = (),
+                  circle_options: dict | None = None, feature_options: dict | None = None,
+                  references: Sequence[str] = (),
                   fps_hz: float | None = None, start: int = 0, stop: int | None = None, camera_path=None,
                   mm_per_px: float | None = None, distance_m: float | None = None,
                   arcsec_per_px: float | None = None, extrinsics_path=None,
@@ -51,8 +52,11 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     outdir : path
         Output folder (created).  Every file is written atomically; ``run.json``
         is written last and says whether the input was complete.
-    target_type : {"checkerboard", "circle"}
-        Kind of marker.
+    target_type : {"checkerboard", "circle", "features", "points"}
+        Kind of marker; ``features``: natural texture, no marker (Shi-Tomasi points grouped by
+        their motion into targets ``g1, g2, ...`` and ``static``, or one target per ROI);
+        ``points``: the points ``feature_options["points_xy"]``, one target each
+        (:func:`optivib.track.track_features`).
     board_size : (int, int)
         Checkerboard: inner corners ``(cols, rows)``.
     square_size_mm : float, optional
@@ -63,6 +67,9 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
         Target name(s) in the outputs (circles: one per target, default ``c1, c2, ...``).
     circle_options : dict, optional
         Passed to :func:`optivib.track.track_circles` (threshold, dark, sizes, ...).
+    feature_options : dict, optional
+        Passed to :func:`optivib.track.track_features` (``points_xy``, ``max_points``,
+        ``quality_level``, ``min_distance_px``, ``window_px``, ``group``, ...).
     references : sequence of str
         Static reference targets: every other target's displacement is made
         relative to them (:func:`optivib.geometry.relative_to_references`).
@@ -91,16 +98,19 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     from .io import ensure_output_dir, open_video
     from .io._video import is_lossy
     from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
-    from .track import track_checkerboard, track_circles
+    from .track import track_checkerboard, track_circles, track_features
 
     t0 = time.perf_counter()
-    if target_type not in ("checkerboard", "circle"):
-        raise OptivibError(f"--target {target_type!r}: expected checkerboard or circle")
+    if target_type not in ("checkerboard", "circle", "features", "points"):
+        raise OptivibError(f"--target {target_type!r}: expected checkerboard, circle, features or points")
+    if target_type == "points" and (feature_options or {}).get("points_xy") is None:
+        raise OptivibError("--target points needs --at X,Y[;X,Y...] (px)")
     if target_type == "checkerboard" and board_size is None:
         raise OptivibError("--target checkerboard needs --board COLSxROWS (inner corners)")
-    if target_type == "circle" and camera_path is not None:
-        raise OptivibError("--camera (marker pose by PnP) needs a checkerboard target; for circles use "
-                           "--scale or --distance/--angular-resolution")
+    if target_type != "checkerboard" and camera_path is not None:
+        kind = "circles" if target_type == "circle" else f"--target {target_type}"
+        raise OptivibError(f"--camera (marker pose by PnP) needs a checkerboard target; for {kind} use "
+                           f"--scale or --distance/--angular-resolution")
     outdir = ensure_output_dir(outdir)
     # read the small inputs first, so a bad file fails before the long work
     camera = CameraModel.from_yaml(camera_path) if camera_path is not None else None
@@ -132,6 +142,21 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
         nm = target_name if isinstance(target_name, str) else (list(target_name) or ["marker"])[0]
         tracks_list = [track_checkerboard(video, board_size, roi=roi, name=nm, source_name=name,
                                           progress=progress, **(tracker_options or {}))]
+    elif target_type in ("features", "points"):
+        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
+        opts = dict(feature_options or {})
+        if target_type == "points":
+            rois = None
+        else:
+            opts.pop("points_xy", None)
+        opts.setdefault("group", target_type == "features" and rois is None)
+        names = None
+        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
+            names = [target_name] if isinstance(target_name, str) else (list(target_name) or None)
+        if names is not None and opts["group"]:
+            raise OptivibError("--name: grouped features are named g1, g2, ..., static (give --roi or "
+                               "--no-group to name targets)")
+        tracks_list = track_features(video, rois=rois, names=names, source_name=name, progress=progress, **opts)
     else:
         rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
         names = None
@@ -210,6 +235,8 @@ def _target_info(t, target_type, board_size, square_size_mm, references) -> dict
          "compensated_by": t.settings.get("compensated_by")}
     if target_type == "checkerboard":
         d.update(board_size=list(board_size), square_size_mm=square_size_mm, square_px=t.square_px)
+    elif target_type in ("features", "points"):
+        d.update(n_points=t.n_points, points_ref_xy_px=t.point_ref_xy_px)
     else:
         ok = t.target_valid
         d.update(semi_axes_px=(np.nanmedian(t.ellipse_px[ok, 2:4], axis=0) if ok.any() else None),

@@ -52,6 +52,21 @@ def _parse_angular_resolution(text: str | None) -> float | None:
         raise OptivibError(f"{path}: arcsec_per_px {value!r} is not a number") from None
 
 
+def _parse_points(texts) -> list | None:
+    """``--at X,Y[;X,Y...]`` (repeatable) -> list of (x, y), px."""
+    pts = []
+    for text in texts:
+        for item in text.replace(" ", "").split(";"):
+            if not item:
+                continue
+            try:
+                x, y = (float(v) for v in item.split(","))
+            except ValueError:
+                raise OptivibError(f"--at {text!r}: expected X,Y[;X,Y...] in px, e.g. 120.5,80;300,95") from None
+            pts.append((x, y))
+    return pts or None
+
+
 def _parse_threshold(text: str):
     if text in ("otsu", "adaptive"):
         return text
@@ -63,8 +78,22 @@ def _parse_threshold(text: str):
 
 @click.command("track")
 @click.argument("video", nargs=-1, required=True)
-@click.option("--target", "target_type", type=click.Choice(["checkerboard", "circle"]), default="checkerboard",
-              show_default=True, help="Kind of marker.")
+@click.option("--target", "target_type", type=click.Choice(["checkerboard", "circle", "features", "points"]),
+              default="checkerboard", show_default=True,
+              help="Kind of marker; features: natural texture, no marker (grouped by motion into g1, g2, ..., "
+                   "static; or one target per --roi); points: the --at points, one target each.")
+@click.option("--at", "at_points", multiple=True, metavar="X,Y[;X,Y...]",
+              help="Points: positions to track in the first frame, px (repeatable).")
+@click.option("--max-points", type=int, default=50, show_default=True, metavar="N",
+              help="Features: most Shi-Tomasi points per --roi (or in the frame).")
+@click.option("--quality-level", type=float, default=0.01, show_default=True,
+              help="Features: Shi-Tomasi quality level (fraction of the best corner response).")
+@click.option("--min-distance", "min_distance_px", type=float, default=10.0, show_default=True, metavar="PX",
+              help="Features: smallest distance between two points.")
+@click.option("--window", "window_px", type=int, default=21, show_default=True, metavar="PX",
+              help="Features/points: side of each point's registration window (odd).")
+@click.option("--group/--no-group", "group", default=None,
+              help="Features/points: group points by their motion [default: for --target features without --roi].")
 @click.option("--board", metavar="COLSxROWS", help="Checkerboard: inner corners, e.g. 3x3.")
 @click.option("--square", "square_mm", type=float, metavar="MM", help="Checkerboard: side of one square, mm.")
 @click.option("--roi", "rois", multiple=True, metavar="X,Y,W,H",
@@ -114,13 +143,14 @@ def _parse_threshold(text: str):
 @click.option("--template-frames", type=int, default=30, show_default=True,
               help="Checkerboard: frames averaged into the reference template.")
 @click.option("--fb-threshold", type=float, default=0.5, show_default=True, metavar="PX",
-              help="Checkerboard: forward-backward error limit of the coarse track.")
+              help="Checkerboard, features, points: forward-backward error limit of the coarse track.")
 @click.option("--prefilter", default="auto", show_default=True, metavar="PX|auto",
               help="Checkerboard: anti-aliasing Gaussian before the fine registration, px.")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(), metavar="OUTDIR",
               help="Output folder for points.csv, targets.csv, run.json.")
 @click.pass_context
-def track(ctx, video, target_type, board, square_mm, rois, names, n_circles, threshold, polarity, min_diameter_px,
+def track(ctx, video, target_type, at_points, max_points, quality_level, min_distance_px, window_px, group,
+          board, square_mm, rois, names, n_circles, threshold, polarity, min_diameter_px,
           max_diameter_px, min_axis_ratio, edges, max_center_sigma_px, search_px, references, fps_hz, start, stop,
           camera_path, mm_per_px, distance_m, arcsec_per_px, station_path, station_offset_s, turn_threshold_arcsec,
           tilt_threshold_arcsec, extrinsics_path, template_frames, fb_threshold, prefilter, outdir):
@@ -131,6 +161,8 @@ def track(ctx, video, target_type, board, square_mm, rois, names, n_circles, thr
       optivib track boom.mp4 --board 3x3 --scale 0.5 -o run
       optivib track bridge.mp4 --target circle --name tip --name ground --reference ground \\
           --angular-resolution 1.963 --distance 31.4 -o run
+      optivib track frame.mp4 --target features --reference static --scale 0.2 -o run
+      optivib track frame.mp4 --target points --at "120,80;300,95" -o run
     """
     from ..detect import parse_board
     from ..measure import measure_video
@@ -142,7 +174,25 @@ def track(ctx, video, target_type, board, square_mm, rois, names, n_circles, thr
     arcsec_per_px = _parse_angular_resolution(arcsec_per_px)
     circle_options = None
     tracker_options = None
-    if target_type == "checkerboard":
+    feature_options = None
+    points = _parse_points(at_points)
+    if points is not None and target_type != "points":
+        raise OptivibError("--at gives points for --target points")
+    if target_type in ("features", "points"):
+        if board is not None or square_mm is not None:
+            raise OptivibError(f"--board/--square describe a checkerboard; not used with --target {target_type}")
+        if target_type == "points" and points is None:
+            raise OptivibError("--target points needs --at X,Y[;X,Y...] (px)")
+        if target_type == "points" and roi_list:
+            raise OptivibError("--roi: --target points tracks the --at points; use --target features with --roi")
+        board_size = None
+        feature_options = dict(points_xy=points, max_points=max_points, quality_level=quality_level,
+                               min_distance_px=min_distance_px, window_px=window_px, fb_threshold_px=fb_threshold)
+        if group is not None:
+            feature_options["group"] = group
+        roi = roi_list or None
+        target_name = list(names) if names else None
+    elif target_type == "checkerboard":
         if board is None:
             raise OptivibError("--board COLSxROWS is required for --target checkerboard (inner corners, e.g. 3x3)")
         board_size = parse_board(board)
@@ -201,6 +251,7 @@ def track(ctx, video, target_type, board, square_mm, rois, names, n_circles, thr
     try:
         res = measure_video(source, outdir, target_type=target_type, board_size=board_size, square_size_mm=square_mm,
                             roi=roi, target_name=target_name, circle_options=circle_options,
+                            feature_options=feature_options,
                             references=list(references), fps_hz=fps_hz, start=start, stop=stop,
                             camera_path=camera_path, mm_per_px=mm_per_px, distance_m=distance_m,
                             arcsec_per_px=arcsec_per_px, extrinsics_path=extrinsics_path,

@@ -2,6 +2,7 @@
 
 from ._checkerboard import track_checkerboard
 from ._circles import track_circles
+from ._features import group_points, track_features
 from ._result import Reason, Tracks
 
-__all__ = ["Reason", "Tracks", "track_checkerboard", "track_circles"]
+__all__ = ["Reason", "Tracks", "group_points", "track_checkerboard", "track_circles", "track_features"]

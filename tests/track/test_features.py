@@ -1,0 +1,194 @@
+"""Natural-feature tracking (:func:`optivib.track.track_features`) on rendered speckle textures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from optivib._errors import OptivibError
+from optivib.evaluate import crlb_translation
+from optivib.synth import Scene, stationary
+from optivib.synth._render import Rectangle
+from optivib.track import Reason, group_points, track_features
+
+
+@dataclass(frozen=True)
+class SpeckleTarget:
+    """A plate textured with random small rectangles (the exact renderer draws them); duck-types a Scene target."""
+
+    center_xy_px: tuple[float, float]
+    size_px: tuple[float, float]
+    n_rects: int = 250
+    seed: int = 1
+    trajectory: Callable = stationary
+    name: str = "plate"
+
+    def rectangles(self, background: float) -> list[Rectangle]:
+        return speckle(self.center_xy_px, self.size_px, self.n_rects, self.seed, plate=True)
+
+    def inner_corners_px(self) -> np.ndarray:
+        return np.array([self.center_xy_px], float)
+
+
+def speckle(center, size, n, seed, plate=False) -> list[Rectangle]:
+    rng = np.random.default_rng(seed)
+    (cx, cy), (w, h) = center, size
+    x0, y0 = cx - w / 2, cy - h / 2
+    out = [Rectangle(x0, y0, x0 + w, y0 + h, 0.0)] if plate else []
+    for _ in range(n):
+        sw, sh = rng.uniform(2, 5, 2)
+        x, y = rng.uniform(x0, x0 + w - sw), rng.uniform(y0, y0 + h - sh)
+        out.append(Rectangle(x, y, x + sw, y + sh, rng.choice([-1.0, 1.0]) * rng.uniform(30, 60)))
+    return out
+
+
+def wobble(ax, fx, ay, fy, phase=0.4, bias=(0.13, -0.07)):
+    def traj(t):
+        t = np.atleast_1d(np.asarray(t, float))
+        return np.stack([ax * np.sin(2 * np.pi * fx * t) + bias[0],
+                         ay * np.sin(2 * np.pi * fy * t + phase) + bias[1]], axis=1)
+    return traj
+
+
+def _truth(sc, target=0):
+    d = sc.targets[target].trajectory(sc.t_s)
+    return d - d[:1]  # relative to the reference frame
+
+
+@pytest.fixture(scope="module")
+def moving():
+    tg = SpeckleTarget((60, 60), (100, 100), trajectory=wobble(0.8, 3.1, 0.6, 4.7))
+    sc = Scene((120, 120), (tg,), n_frames=60, blur_sigma_px=1.0, noise_sigma=2.0, seed=3)
+    return sc, track_features(sc.frames(), group=False, max_points=20, min_distance_px=15)
+
+
+def test_error_at_the_cramer_rao_bound_and_honest_sigma(moving):
+    sc, trs = moving
+    assert len(trs) == 1 and trs[0].target == "features" and trs[0].kind == "features"
+    tr = trs[0]
+    assert tr.n_points >= 10
+    assert tr.point_valid.mean() > 0.97
+    err = tr.point_dxy_px - _truth(sc)[:, None]
+    h = tr.settings["window_px"] // 2
+    bound = np.array([crlb_translation(sc, roi=(int(x) - h, int(y) - h, 2 * h + 1, 2 * h + 1))
+                      for x, y in tr.point_ref_xy_px])
+    b_rms = np.sqrt(np.mean(bound ** 2))
+    scatter = np.nanstd(err, axis=0)  # per point and axis, over frames
+    datum = np.nanmean(err, axis=0)   # the reference frame's own registration noise: constant per point
+    assert np.sqrt(np.mean(scatter ** 2)) <= 1.3 * b_rms
+    assert np.sqrt(np.mean(datum ** 2)) <= 1.5 * b_rms
+    honesty = np.sqrt(np.mean(scatter ** 2)) / np.sqrt(np.nanmean(tr.point_sigma_px ** 2))
+    assert 0.8 <= honesty <= 1.25
+    # the target: the mean of its points, with the propagated covariance
+    assert np.nanmax(np.abs(tr.target_dxy_px - np.nanmean(tr.point_dxy_px, axis=1))[tr.point_valid.all(1)]) < 1e-9
+    assert np.nanmedian(tr.target_sigma_px) < np.nanmedian(tr.point_sigma_px) / 3
+
+
+def test_flicker_does_not_move_points():
+    tg = SpeckleTarget((50, 50), (90, 90), seed=7)
+    flicker = lambda t: (1.0 + 0.2 * np.sin(2 * np.pi * 50 * t), 8.0 * np.cos(2 * np.pi * 50 * t))  # noqa: E731
+    sc = Scene((100, 100), (tg,), n_frames=40, fps_hz=60.0, blur_sigma_px=1.0, noise_sigma=2.0,
+               illumination=flicker, seed=5)
+    tr = track_features(sc.frames(), group=False, max_points=12, min_distance_px=15)[0]
+    assert tr.point_valid.mean() > 0.97
+    d = tr.point_dxy_px
+    # within the noise: the scatter is what the sigma says, and it does not follow the gain
+    assert np.sqrt(np.nanmean(np.nanvar(d, axis=0))) <= 1.3 * np.sqrt(np.nanmean(tr.point_sigma_px ** 2))
+    gain = flicker(sc.t_s)[0]
+    for k in range(tr.n_points):
+        ok = tr.point_valid[:, k]
+        assert abs(np.corrcoef(gain[ok], d[ok, k, 0])[0, 1]) < 0.6
+    assert np.nanmax(np.abs(d)) < 0.1
+
+
+def test_grouping_two_plates_and_static_background():
+    a = SpeckleTarget((45, 55), (60, 60), seed=11, trajectory=wobble(1.0, 3.0, 0.7, 3.0, bias=(0, 0)), name="a")
+    b = SpeckleTarget((135, 55), (60, 60), seed=12, trajectory=wobble(0.5, 7.3, 0.8, 5.1, phase=1.1, bias=(0, 0)),
+                      name="b")
+    bg = speckle((90, 55), (180, 110), 500, 13)
+    sc = Scene((110, 180), (a, b), n_frames=60, blur_sigma_px=1.0, noise_sigma=2.0, background_rects=tuple(bg),
+               seed=9)
+    trs = track_features(sc.frames(), max_points=80, min_distance_px=9)
+    names = [t.target for t in trs]
+    assert names[:2] == ["g1", "g2"] and set(names[2:]) <= {"static", "mixed"} and "static" in names, names
+    by = {t.target: t for t in trs}
+
+    def inside(p, tg, margin):
+        (cx, cy), (w, h) = tg.center_xy_px, tg.size_px
+        return (abs(p[:, 0] - cx) < w / 2 - margin) & (abs(p[:, 1] - cy) < h / 2 - margin)
+
+    # g1 (most energy) is plate a, g2 plate b; static points are on the background
+    assert inside(by["g1"].point_ref_xy_px, a, -11).all()
+    assert inside(by["g2"].point_ref_xy_px, b, -11).all()
+    st = by["static"].point_ref_xy_px
+    assert not (inside(st, a, 11) | inside(st, b, 11)).any()
+    # each plate's interior points all ended up in its group
+    assert by["g1"].n_points >= 5 and by["g2"].n_points >= 5 and by["static"].n_points >= 5
+    for name, k in (("g1", 0), ("g2", 1)):
+        tr = by[name]
+        err = tr.target_dxy_px - _truth(sc, k)
+        assert np.nanmax(np.abs(err - np.nanmean(err, axis=0))) < 0.05
+
+
+def test_group_points_directly():
+    rng = np.random.default_rng(0)
+    t = np.arange(100) / 50
+    s1 = np.stack([np.sin(2 * np.pi * 3 * t), 0 * t], 1)
+    s2 = np.stack([0 * t, 0.5 * np.sin(2 * np.pi * 5.3 * t)], 1)
+    d = np.concatenate([np.repeat(s1[:, None], 3, 1), np.repeat(s2[:, None], 4, 1), np.zeros((100, 2, 2))], 1)
+    d = d + rng.normal(0, 0.01, d.shape)
+    g = group_points(d, np.full(d.shape[:2], 0.01))
+    assert g.names == ["g1", "g2", "static"]
+    assert [list(m) for m in g.members] == [[0, 1, 2], [3, 4, 5, 6], [7, 8]]
+
+
+def test_flat_frame_has_no_trackable_features():
+    sc = Scene((80, 80), (), n_frames=3, noise_sigma=2.0)
+    with pytest.raises(OptivibError, match="no trackable features") as exc:
+        track_features(sc.frames(), source_name="flat.npy")
+    assert "\n" not in str(exc.value) and "flat.npy" in str(exc.value)
+
+
+def test_roi_without_features_is_named():
+    tg = SpeckleTarget((30, 40), (50, 70), seed=2)
+    sc = Scene((80, 120), (tg,), n_frames=3, noise_sigma=2.0)
+    with pytest.raises(OptivibError, match=r"no trackable features inside --roi 70,10,40,60"):
+        track_features(sc.frames(), rois=[(10, 10, 40, 60), (70, 10, 40, 60)])
+    trs = track_features(sc.frames(), rois=[(10, 10, 40, 60)], group=False)
+    assert [t.target for t in trs] == ["roi1"]
+
+
+def test_user_points_and_bad_points():
+    tg = SpeckleTarget((50, 50), (90, 90), seed=4, trajectory=wobble(0.5, 2.0, 0.5, 3.0))
+    sc = Scene((100, 100), (tg,), n_frames=20, blur_sigma_px=1.0, noise_sigma=2.0)
+    trs = track_features(sc.frames(), points_xy=[(30.3, 40.6), (60, 55)], group=False)
+    assert [t.target for t in trs] == ["p1", "p2"]
+    assert np.allclose(trs[0].point_ref_xy_px, [[30.3, 40.6]])
+    for t in trs:
+        err = t.target_dxy_px - _truth(sc)
+        assert t.target_valid.all() and np.abs(err).max() < 0.1
+    with pytest.raises(OptivibError, match="point 2,50"):
+        track_features(sc.frames(), points_xy=[(2, 50)])
+    with pytest.raises(OptivibError, match="--window 20"):
+        track_features(sc.frames(), window_px=20)
+
+
+def test_points_leaving_the_image_are_out_of_frame():
+    def drift(t):
+        t = np.atleast_1d(np.asarray(t, float))
+        return np.stack([40.0 * t, 0 * t], 1)  # 40 px/s to the right: 20 px in 30 frames at 60 fps
+
+    tg = SpeckleTarget((60, 50), (120, 90), seed=6, trajectory=drift)
+    sc = Scene((100, 110), (tg,), n_frames=30, blur_sigma_px=1.0, noise_sigma=2.0)
+    tr = track_features(sc.frames(), group=False, max_points=30, min_distance_px=10)[0]
+    right = tr.point_ref_xy_px[:, 0] > 80
+    assert right.any()
+    assert (tr.point_reason[-1, right] == Reason.OUT_OF_FRAME).all()
+    assert not tr.point_valid[-1, right].any()
+    # what stayed valid is right
+    err = tr.point_dxy_px - _truth(sc)[:, None]
+    assert np.nanmax(np.abs(err)) < 0.1
+    assert tr.point_valid[:, ~right].mean() > 0.95

@@ -1,0 +1,59 @@
+"""Markerless tracking on real clips from ../shared/data (MIT guitar and crane, Tacoma Narrows).
+
+The MIT videos' licence is unclear, so they are not copied into tests/data: these tests read them from
+``../shared/data`` (beside the checkout, as in CI) and skip with a reason when it is absent.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from optivib.cli.main import main
+from optivib.signal import amplitude_spectrum, find_peaks, load_series
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+GUITAR = SHARED / "mit-vidmag-videos" / "guitar.mp4"
+CRANE = SHARED / "mit-vidmag-videos" / "crane_crop.mp4"
+
+
+def _groups(targets_csv):
+    with open(targets_csv, newline="") as f:
+        return sorted({r["target"] for r in csv.DictReader(f)} - {"static", "mixed"})
+
+
+@pytest.mark.skipif(not GUITAR.is_file(), reason=f"{GUITAR} absent (../shared/data is not beside the checkout)")
+def test_guitar_strings_from_automatic_features(tmp_path, capsys):
+    # captured at 600 fps, stored at 29.97: --fps 600 is the true time base
+    out = tmp_path / "guitar"
+    assert main(["-q", "track", str(GUITAR), "--target", "features", "--fps", "600", "--max-points", "60",
+                 "-o", str(out)]) == 0, capsys.readouterr().err
+    tops = []
+    for g in _groups(out / "targets.csv"):
+        s = load_series(out / "targets.csv", column="dy_px", target=g)
+        peaks = find_peaks(amplitude_spectrum(s.values, s.fs_hz), n_peaks=1, f_min_hz=20.0, f_max_hz=200.0,
+                           min_prominence=3.0)
+        if len(peaks):
+            tops.append(float(peaks.f_hz[0]))
+    # the vibrating strings come out as their own groups; the record is 0.5 s (bin width 2 Hz, peaks
+    # interpolated between bins).  Acceptance: within 2 % of the nominal low E (82.41 Hz) and A (110 Hz)
+    # (measured 80.94 and 108.52 Hz: the strings sit ~1.5 % flat)
+    assert any(abs(f - 82.41) / 82.41 < 0.02 for f in tops), tops
+    assert any(abs(f - 110.0) / 110.0 < 0.02 for f in tops), tops
+
+
+@pytest.mark.skipif(not CRANE.is_file(), reason=f"{CRANE} absent (../shared/data is not beside the checkout)")
+def test_crane_sway_below_the_resolution_limit(tmp_path, capsys):
+    out = tmp_path / "crane"
+    assert main(["-q", "track", str(CRANE), "--target", "features", "-o", str(out)]) == 0, capsys.readouterr().err
+    groups = _groups(out / "targets.csv")
+    assert groups  # the crane sways: at least one moving group
+    s = load_series(out / "targets.csv", column="dx_px", target=groups[0])
+    spec = amplitude_spectrum(s.values, s.fs_hz)
+    f = spec.f_hz[1:][np.argmax(spec.amplitude_fft[1:])]
+    # 8.8 s hold about two sway periods: the resolution is 1 / 8.8 s = 0.11 Hz, so only "a sway below
+    # ~0.35 Hz" is a meaningful check (the authors' band is 0.2-0.25 Hz)
+    assert 0.05 < f < 0.35, f
