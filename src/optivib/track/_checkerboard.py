@@ -59,7 +59,7 @@ from scipy import ndimage
 from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
-from ._frames import first_frame, truncation
+from ._frames import first_frame, first_frames, truncation
 from ._register import WindowSet, gaussian_radius, register_windows
 from ._result import Reason, Tracks
 from ._spline import sample_windows, spline_coefficients
@@ -604,12 +604,7 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
 
     # -- warm-up: register the first frames to frame 0, average them into the template, redo them
     n_tpl = max(int(n_template_frames), 1)
-    buf = [(first.index, first.t_s, img0)]
-    while len(buf) < n_tpl:
-        fr = next(it, None)
-        if fr is None:
-            break
-        buf.append((fr.index, fr.t_s, np.asarray(fr.image)))
+    buf = first_frames(first, img0, it, n_tpl)
     crop_margin = int(np.ceil(4 * tr.square_px)) + tr.lk_margin
     bx0, by0, bx1, by1 = tr.lk_box
     H, W = img0.shape

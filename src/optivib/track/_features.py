@@ -41,7 +41,7 @@ import numpy as np
 
 from .._errors import OptivibError
 from ..detect._checkerboard import uint8_mapping
-from ._frames import first_frame, truncation
+from ._frames import first_frame, first_frames, truncation
 from ._register import WindowSet, register_windows
 from ._result import Reason, Tracks
 from ._spline import SUPPORT_HI, SUPPORT_LO, sample_windows, spline_coefficients
@@ -479,12 +479,7 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
 
     # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
     n_tpl = max(int(n_template_frames), 1)
-    buf = [(first.index, first.t_s, img0)]
-    while len(buf) < n_tpl:
-        fr = next(it, None)
-        if fr is None:
-            break
-        buf.append((fr.index, fr.t_s, np.asarray(fr.image)))
+    buf = first_frames(first, img0, it, n_tpl)
     count = np.ones(n)
     if len(buf) > 1:
         acc = tr.tpl.patches_from(img0)

@@ -31,3 +31,14 @@ def first_frame(video: Iterable, source_name: str):
 def truncation(video) -> tuple[bool, str]:
     """Whether the video ended early, and the reader's message about it."""
     return bool(getattr(video, "truncated", False)), str(getattr(video, "truncation_message", "") or "")
+
+
+def first_frames(first, img0: np.ndarray, it: Iterator, n: int) -> list[tuple[int, float, np.ndarray]]:
+    """``(index, t_s, image)`` of the first ``n`` frames (fewer if the video is shorter), taken from ``it``."""
+    buf = [(first.index, first.t_s, img0)]
+    while len(buf) < max(int(n), 1):
+        fr = next(it, None)
+        if fr is None:
+            break
+        buf.append((fr.index, fr.t_s, np.asarray(fr.image)))
+    return buf
