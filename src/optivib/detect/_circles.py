@@ -363,7 +363,6 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
     fit = None
     contrast = s = np.nan
     # the target must lie inside the searched part with room for its edge profile
-    a = float(start.semi_axes_px[0])
     margin = 1.0 if not subpixel else 3.0
     ext = _extent(start)
     if (ext[0] - margin < bx0 or ext[1] - margin < by0 or ext[2] + margin > bx1 or ext[3] + margin > by1):
@@ -392,7 +391,6 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
         reason = "not_converged"
     elif not np.all(np.isfinite(fit.center_cov_px2)) or np.sqrt(np.trace(fit.center_cov_px2) / 2) > max_center_sigma_px:
         reason = "center_sigma"
-    del a
     return CircleDetection(center_xy_px=np.asarray(ell.center_xy_px, float), center_cov_px2=fit.center_cov_px2,
                            semi_axes_px=np.asarray(ell.semi_axes_px, float), angle_rad=float(ell.angle_rad),
                            fit=fit, edge_xy_px=edge, subpixel=subpixel, valid=reason == "ok", reason=reason,

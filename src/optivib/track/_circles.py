@@ -39,8 +39,10 @@ class _Target:
             return self.last + (self.last - self.prev)
         return self.last
 
-    def search_px(self, base: float) -> float:
-        # a lost target is searched for in a window that doubles every frame it stays lost
+    def search_radius_px(self, search_px: float | None) -> float:
+        """Search radius around the prediction: ``search_px`` (default: half the target's radius plus 4 px),
+        doubled every frame the target stays lost."""
+        base = search_px if search_px is not None else 0.5 * float(self.axes[0]) + 4.0
         return base * (2.0 ** min(self.lost, 5))
 
 
@@ -96,7 +98,7 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
     from scipy.optimize import linear_sum_assignment
 
     from ..detect import find_circles
-    from ..detect._circles import _invalid, candidate_contours, fit_circle_target, threshold_image
+    from ..detect._circles import _invalid, _shifted, candidate_contours, fit_circle_target, threshold_image
 
     t_start = time.perf_counter()
     it, first, img0, total = first_frame(video, source_name)
@@ -150,12 +152,9 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
         if im.shape != img0.shape:
             raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
         cands = []  # (centre, CircleDetection) found near any target
-        for tg in targets:
-            a = float(tg.axes[0])
-            base = search_px if search_px is not None else 0.5 * a + 4.0
-            rad = tg.search_px(base)
-            p = tg.predict()
-            half = a + rad + 6.0
+        search = [(tg.predict(), tg.search_radius_px(search_px)) for tg in targets]
+        for tg, (p, rad) in zip(targets, search):
+            half = float(tg.axes[0]) + rad + 6.0
             x0, y0 = max(int(np.floor(p[0] - half)), 0), max(int(np.floor(p[1] - half)), 0)
             x1, y1 = min(int(np.ceil(p[0] + half)) + 1, w), min(int(np.ceil(p[1] + half)) + 1, h)
             if x1 - x0 < 5 or y1 - y0 < 5:
@@ -172,14 +171,15 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
                 # the image border (not the window's) makes a target invalid; a window edge cutting a
                 # blob only means the blob reaches outside this window
                 bounds = (-x0, -y0, w - 1 - x0, h - 1 - y0)
+                origin = np.array([x0, y0], float)
                 if any(on_border):
                     at_image = (x0 == 0, y0 == 0, x1 == w, y1 == h)
-                    if any(t and a for t, a in zip(on_border, at_image)):
-                        cands.append((c, _shift(_invalid(e, pts, subpixel, "touches_border"), np.array([x0, y0], float))))
+                    if any(side and edge for side, edge in zip(on_border, at_image)):
+                        cands.append((c, _shifted(_invalid(e, pts, subpixel, "touches_border"), origin)))
                     continue
                 det = fit_circle_target(crop, pts, e, subpixel=subpixel, max_center_sigma_px=max_center_sigma_px,
                                         bounds=bounds)
-                det = _shift(det, np.array([x0, y0], float))
+                det = _shifted(det, origin)
                 cands.append((det.center_xy_px.copy(), det))
         n_t, n_c = len(targets), len(cands)
         assigned: dict[int, int] = {}
@@ -187,11 +187,8 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
         if n_c:
             big = 1e9
             cost = np.full((n_t, n_c), big)
-            for i, tg in enumerate(targets):
+            for i, (tg, (p, rad)) in enumerate(zip(targets, search)):
                 a = float(tg.axes[0])
-                base = search_px if search_px is not None else 0.5 * a + 4.0
-                rad = tg.search_px(base)
-                p = tg.predict()
                 for j, (c, det) in enumerate(cands):
                     dist = float(np.hypot(*(c - p)))
                     size_ok = abs(float(det.semi_axes_px[0]) - a) <= 0.25 * a + 1.0
@@ -263,9 +260,3 @@ def track_circles(video: Iterable, *, rois: Sequence | None = None, names: Seque
             kind="circle", ellipse_px=np.where(valid[:, None], ell, np.nan),
             ellipse_sigma=np.where(valid[:, None], sig, np.nan)))
     return out
-
-
-def _shift(det, shift):
-    from ..detect._circles import _shifted
-
-    return _shifted(det, shift)
