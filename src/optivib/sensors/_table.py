@@ -455,7 +455,36 @@ def _unit_of(name: str, units: dict, kind: str, accel_unit: str, gyro_unit: str,
     return None if kind == "imu" else ""
 
 
-class _CsvColumns:
+class _Columns:
+    """What the CSV and Parquet column readers share: a unique header, and the optional ``valid`` column."""
+
+    path: Path
+    header: list
+
+    def _check_unique_header(self) -> None:
+        dups = sorted({h for h in self.header if self.header.count(h) > 1})
+        if dups:
+            raise OptivibError(f"{self.path}: column {', '.join(map(repr, dups))} appears more than once in the header")
+
+    def valid_flags(self) -> np.ndarray | None:
+        """The file's ``valid`` column (any case) as booleans, or None without one."""
+        name = next((h for h in self.header if h.lower() == "valid"), None)
+        if name is None:
+            return None
+        values = self._raw(name)
+        out = np.empty(len(values), bool)
+        for i, v in enumerate(values):
+            s = str(v).strip().lower()
+            if s in _TRUE:
+                out[i] = True
+            elif s in _FALSE:
+                out[i] = False
+            else:
+                raise OptivibError(f"{self.path} {self.where(i)}: column {name!r} is {v!r}, expected 1 or 0")
+        return out
+
+
+class _CsvColumns(_Columns):
     """Columns of a CSV file as text, with the file line of each row."""
 
     def __init__(self, path: Path):
@@ -465,9 +494,7 @@ class _CsvColumns:
         self.header, numbered = read_csv_rows(path)
         lines = [n for n, _ in numbered]
         rows = [r for _, r in numbered]
-        dups = sorted({h for h in self.header if self.header.count(h) > 1})
-        if dups:
-            raise OptivibError(f"{path}: column {', '.join(map(repr, dups))} appears more than once in the header")
+        self._check_unique_header()
         self.lines = lines
         self.cols = list(zip(*rows)) if rows else [() for _ in self.header]
 
@@ -496,23 +523,11 @@ class _CsvColumns:
                                    "expected a number") from None
         return out
 
-    def valid_flags(self) -> np.ndarray | None:
-        name = next((h for h in self.header if h.lower() == "valid"), None)
-        if name is None:
-            return None
-        out = np.empty(len(self.lines), bool)
-        for i, text in enumerate(self.cols[self.header.index(name)]):
-            s = text.strip().lower()
-            if s in _TRUE:
-                out[i] = True
-            elif s in _FALSE:
-                out[i] = False
-            else:
-                raise OptivibError(f"{self.path} line {self.lines[i]}: column {name!r} is {text!r}, expected 1 or 0")
-        return out
+    def _raw(self, name: str):
+        return self.cols[self.header.index(name)]
 
 
-class _ParquetColumns:
+class _ParquetColumns(_Columns):
     """Columns of a Parquet file (pyarrow)."""
 
     def __init__(self, path: Path):
@@ -529,9 +544,7 @@ class _ParquetColumns:
             msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise OptivibError(f"{path}: not a readable Parquet file ({msg})") from None
         self.header = [str(h) for h in self.table.column_names]
-        dups = sorted({h for h in self.header if self.header.count(h) > 1})
-        if dups:
-            raise OptivibError(f"{path}: column {', '.join(map(repr, dups))} appears more than once")
+        self._check_unique_header()
 
     def where(self, i: int) -> str:
         return f"row {i + 1}"
@@ -565,17 +578,3 @@ class _ParquetColumns:
                                    "expected a number") from None
         return out
 
-    def valid_flags(self) -> np.ndarray | None:
-        name = next((h for h in self.header if h.lower() == "valid"), None)
-        if name is None:
-            return None
-        out = np.empty(self.table.num_rows, bool)
-        for i, v in enumerate(self._raw(name)):
-            s = str(v).strip().lower()
-            if s in _TRUE:
-                out[i] = True
-            elif s in _FALSE:
-                out[i] = False
-            else:
-                raise OptivibError(f"{self.path} row {i + 1}: column {name!r} is {v!r}, expected 1 or 0")
-        return out
