@@ -192,3 +192,58 @@ def test_points_leaving_the_image_are_out_of_frame():
     err = tr.point_dxy_px - _truth(sc)[:, None]
     assert np.nanmax(np.abs(err)) < 0.1
     assert tr.point_valid[:, ~right].mean() > 0.95
+
+
+def _rotating_blobs(amp_deg, n_frames=80, fps=60.0, f_hz=1.5, noise=2.0, seed=0):
+    """A texture of isotropic Gaussian blobs rotating about the image centre by ``amp_deg sin(2 pi f t)``.
+
+    Rendered exactly: a rotated isotropic Gaussian is still one, and its integral over a pixel is the
+    product of two normal-CDF differences.  Returns (frames, rotation angles, centre).
+    """
+    from scipy.special import ndtr
+
+    from optivib.io import Frame
+
+    rng = np.random.default_rng(seed)
+    H = W = 120
+    c = np.array([59.5, 59.5])
+    xy = rng.uniform(-12, 132, (700, 2))
+    s = rng.uniform(1.5, 2.5, 700)
+    a = rng.choice([-1.0, 1.0], 700) * rng.uniform(30, 60, 700)
+    t = np.arange(n_frames) / fps
+    th = np.radians(amp_deg) * np.sin(2 * np.pi * f_hz * t)
+    x = np.arange(W)
+    frames = []
+    for k in range(n_frames):
+        R = np.array([[np.cos(th[k]), -np.sin(th[k])], [np.sin(th[k]), np.cos(th[k])]])
+        p = (xy - c) @ R.T + c
+        gx = ndtr((x[None] + 0.5 - p[:, :1]) / s[:, None]) - ndtr((x[None] - 0.5 - p[:, :1]) / s[:, None])
+        gy = ndtr((x[None] + 0.5 - p[:, 1:]) / s[:, None]) - ndtr((x[None] - 0.5 - p[:, 1:]) / s[:, None])
+        img = 128.0 + np.einsum("n,ny,nx->yx", a * 2 * np.pi * s * s, gy, gx) + rng.normal(0, noise, (H, W))
+        frames.append(Frame(index=k, t_s=float(t[k]), image=img))
+    return frames, th, c
+
+
+def test_reference_update_follows_a_rotating_texture():
+    amp = 20.0
+    frames, th, c = _rotating_blobs(amp)
+    upd = track_features(iter(frames), group=False, max_points=30, min_distance_px=12)[0]
+    strict = track_features(iter(frames), group=False, max_points=30, min_distance_px=12, residual_gate=0)[0]
+    ref = upd.point_ref_xy_px
+    R = np.stack([np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) for a in th])
+    truth = np.einsum("kij,nj->kni", R, ref - c) + c - ref  # th[0] = 0: relative to the reference frame
+    # +-20 deg turns each window's texture by up to 20 deg against the reference frame: on its reference
+    # template alone a point fails the registration in about a tenth of the frames where it is inside
+    # the image; with the reference update it is followed through the turn (corner points turn out of
+    # the image: out_of_frame either way)
+    def inside(t):
+        return t.point_reason != Reason.OUT_OF_FRAME
+
+    assert upd.point_valid[inside(upd)].mean() > 0.99 and sum(upd.settings["reference_updates"]) > 0
+    assert strict.point_valid[inside(strict)].mean() < 0.95
+    # a translation-only window cannot follow a rotation exactly: its translation is the displacement of
+    # its gradient-weighted centroid, not of its centre (measured ~0.02 px per degree of turn on this
+    # texture, and not in sigma).  Bound: 0.03 px/deg at the full 20 deg
+    err = upd.point_dxy_px - truth
+    assert np.sqrt(np.nanmean(err[upd.point_valid] ** 2)) < 0.03 * amp
+    assert np.nanmax(np.abs(err[upd.point_valid])) < 0.15 * amp

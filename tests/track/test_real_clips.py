@@ -7,17 +7,20 @@ The MIT videos' licence is unclear, so they are not copied into tests/data: thes
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from optivib._errors import OptivibError
 from optivib.cli.main import main
 from optivib.signal import amplitude_spectrum, find_peaks, load_series
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 GUITAR = SHARED / "mit-vidmag-videos" / "guitar.mp4"
 CRANE = SHARED / "mit-vidmag-videos" / "crane_crop.mp4"
+TACOMA = SHARED / "pyidi-tacoma-bridge" / "tacoma_bridge.mp4"
 
 
 def _groups(targets_csv):
@@ -40,7 +43,7 @@ def test_guitar_strings_from_automatic_features(tmp_path, capsys):
             tops.append(float(peaks.f_hz[0]))
     # the vibrating strings come out as their own groups; the record is 0.5 s (bin width 2 Hz, peaks
     # interpolated between bins).  Acceptance: within 2 % of the nominal low E (82.41 Hz) and A (110 Hz)
-    # (measured 80.94 and 108.52 Hz: the strings sit ~1.5 % flat)
+    # (measured 80.92 and 108.46 Hz: the strings sit ~1.5 % flat)
     assert any(abs(f - 82.41) / 82.41 < 0.02 for f in tops), tops
     assert any(abs(f - 110.0) / 110.0 < 0.02 for f in tops), tops
 
@@ -57,3 +60,33 @@ def test_crane_sway_below_the_resolution_limit(tmp_path, capsys):
     # 8.8 s hold about two sway periods: the resolution is 1 / 8.8 s = 0.11 Hz, so only "a sway below
     # ~0.35 Hz" is a meaningful check (the authors' band is 0.2-0.25 Hz)
     assert 0.05 < f < 0.35, f
+
+
+@pytest.mark.skipif(not TACOMA.is_file(), reason=f"{TACOMA} absent (../shared/data is not beside the checkout)")
+def test_tacoma_sway_through_large_motion(tmp_path, capsys):
+    out = tmp_path / "tacoma"
+    code = main(["track", str(TACOMA), "--target", "features", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    # the transfer repeats pictures (4 of every 6 frames): said, and recorded
+    assert "162 of 248 frames repeat the previous picture" in err
+    assert json.loads((out / "run.json").read_text())["tracker"]["repeated_frames"] == 162
+    best = None
+    for g in _groups(out / "targets.csv"):
+        try:
+            s = [load_series(out / "targets.csv", column=c, target=g) for c in ("dx_px", "dy_px")]
+        except OptivibError:  # more than 20 % invalid: not a usable series
+            continue
+        ptp = max(np.ptp(v.values) for v in s)
+        if best is None or ptp > best[0]:
+            best = (ptp, max(s, key=lambda v: np.ptp(v.values)))
+    assert best is not None
+    ptp, s = best
+    # tens of px of sway tracked through the repeated pictures and the deck's roll (the old tracker lost
+    # every moving point within a few frames)
+    assert ptp > 20.0, ptp
+    spec = amplitude_spectrum(s.values, s.fs_hz)
+    f = spec.f_hz[1:][np.argmax(spec.amplitude_fft[1:])]
+    # 8.3 s at the clip's 30 fps hold about two periods: resolution 1 / 8.3 s = 0.12 Hz.  SOURCE.md's
+    # qualitative band for the dominant motion is 0.1-0.35 Hz (the film's true speed is unknown)
+    assert 0.1 < f < 0.35, f

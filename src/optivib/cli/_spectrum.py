@@ -70,6 +70,8 @@ def _g(v: float) -> str:
     return f"{float(v):.10g}"
 
 
+_FEW_PERIODS = 5.0  # a peak with fewer periods in the record is known only to about the resolution 1/T
+
 @click.command("spectrum", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("targets_csv", metavar="TARGETS_CSV")
 @click.option("--column", default=None, metavar="NAME",
@@ -241,6 +243,12 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
     click.echo(f"{'rank':>4}  {'f_hz':>12}  {amp_col:>14}")
     for i, (fk, ak) in enumerate(zip(peaks.f_hz, peaks.amplitude)):
         click.echo(f"{i + 1:>4}  {fk:>12.6f}  {ak:>14.6g}")
+    record_s = spec.n_samples / spec.fs_hz
+    for i, fk in enumerate(peaks.f_hz):
+        if fk * record_s < _FEW_PERIODS:
+            logger.warning("peak %d at %.3g Hz: the %.4g s record holds only %.1f periods; read it as %.2g +/- "
+                           "%.2g Hz (the resolution 1/T), not to the digits printed", i + 1, fk, record_s,
+                           fk * record_s, fk, 1.0 / record_s)
     if damping:
         click.echo("")
         click.echo(f"{'f_hz':>10}  {'sigma_f_hz':>10}  {'zeta':>9}  {'sigma_zeta':>10}  {'zeta_logdec':>11}  "
@@ -416,6 +424,9 @@ def _run_record(targets_csv, series, spec, peaks, n_peaks, fmin, fmax, min_promi
         "fs_hz": spec.fs_hz,
         "n_samples": spec.n_samples,
         "df_hz": spec.df_hz,
+        "record_s": spec.n_samples / spec.fs_hz,
+        "resolution_hz": spec.fs_hz / spec.n_samples,
+        "periods_in_record": [float(f * spec.n_samples / spec.fs_hz) for f in peaks.f_hz],
         "n_interpolated": series.n_interpolated,
         "resampled": series.resampled,
         "resample": resample,

@@ -92,6 +92,9 @@ def _parse_threshold(text: str):
               help="Features: smallest distance between two points.")
 @click.option("--window", "window_px", type=int, default=21, show_default=True, metavar="PX",
               help="Features/points: side of each point's registration window (odd).")
+@click.option("--residual-gate", type=float, default=1.5, show_default=True, metavar="RATIO",
+              help="Features/points: reference update (large motion, turning or deforming texture) when a point's "
+                   "residual exceeds RATIO times that against its last valid frame; 0: never (strictly drift-free).")
 @click.option("--group/--no-group", "group", default=None,
               help="Features/points: group points by their motion [default: for --target features without --roi].")
 @click.option("--board", metavar="COLSxROWS", help="Checkerboard: inner corners, e.g. 3x3.")
@@ -149,8 +152,8 @@ def _parse_threshold(text: str):
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(), metavar="OUTDIR",
               help="Output folder for points.csv, targets.csv, run.json.")
 @click.pass_context
-def track(ctx, video, target_type, at_points, max_points, quality_level, min_distance_px, window_px, group,
-          board, square_mm, rois, names, n_circles, threshold, polarity, min_diameter_px,
+def track(ctx, video, target_type, at_points, max_points, quality_level, min_distance_px, window_px, residual_gate,
+          group, board, square_mm, rois, names, n_circles, threshold, polarity, min_diameter_px,
           max_diameter_px, min_axis_ratio, edges, max_center_sigma_px, search_px, references, fps_hz, start, stop,
           camera_path, mm_per_px, distance_m, arcsec_per_px, station_path, station_offset_s, turn_threshold_arcsec,
           tilt_threshold_arcsec, extrinsics_path, template_frames, fb_threshold, prefilter, outdir):
@@ -185,9 +188,12 @@ def track(ctx, video, target_type, at_points, max_points, quality_level, min_dis
             raise OptivibError("--target points needs --at X,Y[;X,Y...] (px)")
         if target_type == "points" and roi_list:
             raise OptivibError("--roi: --target points tracks the --at points; use --target features with --roi")
+        if not residual_gate >= 0:
+            raise OptivibError(f"--residual-gate {residual_gate:g}: expected a ratio > 1, or 0 (no reference update)")
         board_size = None
         feature_options = dict(points_xy=points, max_points=max_points, quality_level=quality_level,
-                               min_distance_px=min_distance_px, window_px=window_px, fb_threshold_px=fb_threshold)
+                               min_distance_px=min_distance_px, window_px=window_px, fb_threshold_px=fb_threshold,
+                               residual_gate=residual_gate)
         if group is not None:
             feature_options["group"] = group
         roi = roi_list or None

@@ -32,6 +32,7 @@ detection of tracking failures. ICPR 2010. https://doi.org/10.1109/ICPR.2010.675
 
 from __future__ import annotations
 
+import logging
 import time
 import warnings
 from dataclasses import dataclass
@@ -48,11 +49,19 @@ from ._spline import SUPPORT_HI, SUPPORT_LO, sample_windows, spline_coefficients
 
 __all__ = ["track_features", "group_points", "PointGroups"]
 
+logger = logging.getLogger(__name__)
+
 _PAD = 4  # template pixels around every window (spline support + sub-pixel slack)
 _MIN_TEXTURE_SNR = 10.0  # window's min structure-tensor eigenvalue / the value noise alone gives
 _STATIC_ENERGY_RATIO = 4.0  # motion energy below this multiple of the noise energy: static
 _MIXED_RESIDUAL_RATIO = 1.25  # a moving window's residual above this multiple of the noise floor: mixed motion
 _EDGE_PX = 2  # LK / fine search margin kept from the image border at acquisition
+_TEMPLATE_RESIDUAL_RATIO = 1.25  # warm-up frame averaged into the template: residual within this of the first's
+_CHAIN_FRAMES = 6  # a point located this many frames ago is followed from there (coarse LK, reference update)
+# a frame whose mean absolute difference to the previous one is below this (8-bit grey levels) repeats its
+# picture (frame-rate conversion, duplicated frames); two frames with independent noise sigma differ by
+# 1.13 sigma on average, so this is noise below ~0.45 grey levels, i.e. nothing new
+_REPEAT_GREY = 0.5
 
 
 def _noise_sigma(img: np.ndarray) -> float:
@@ -157,6 +166,34 @@ class _Template:
         origin = np.stack([self.patch_org[:, 0], self.patch_org[:, 1] - self.y_in_mosaic])
         self.ws = WindowSet(self.C, origin, np.full(self.n, _PAD), y0, (self.S, self.S))
 
+    def copy(self) -> "_Template":
+        out = _Template(self.centres, self.S, self.prefilter)
+        out.C = self.C.copy()
+        out.ws = WindowSet(out.C, self.ws.origin_xy_px, self.ws.x0, self.ws.y0, self.ws.shape)
+        return out
+
+    def subset(self, idx: np.ndarray) -> WindowSet:
+        """The windows ``idx`` only (same mosaic)."""
+        return WindowSet(self.C, self.ws.origin_xy_px[:, idx], self.ws.x0[idx], self.ws.y0[idx], self.ws.shape)
+
+    def _rows(self, i: int) -> slice:
+        return slice(int(self.y_in_mosaic[i]), int(self.y_in_mosaic[i]) + self.P)
+
+    def replace(self, idx: np.ndarray, patches: np.ndarray) -> None:
+        """New content (raw pixel patches, one per index) for windows ``idx``, in place."""
+        from scipy import ndimage
+
+        if self.prefilter > 0:
+            patches = ndimage.gaussian_filter(patches, (0, self.prefilter, self.prefilter), mode="nearest",
+                                              truncate=3.0)
+        for i, patch in zip(idx, patches):
+            self.C[self._rows(i)] = spline_coefficients(patch)
+
+    def restore(self, idx: np.ndarray, other: "_Template") -> None:
+        """Windows ``idx`` back to ``other``'s content, in place."""
+        for i in idx:
+            self.C[self._rows(i)] = other.C[self._rows(i)]
+
 
 def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndarray, offset: np.ndarray,
                    use: np.ndarray):
@@ -183,27 +220,70 @@ class _FrameOut:
     raw: np.ndarray       # (n, 2) best estimate even when flagged (for prediction), NaN if lost
     gain: np.ndarray
     offset: np.ndarray
-    residual: np.ndarray  # (n,) residual sigma of the fine registration, grey levels (NaN if not registered)
+    residual: np.ndarray  # (n,) residual sigma against the original template, grey levels (NaN if not registered)
+    ref_frame: np.ndarray  # (n,) frame index of the active template after this frame (-1: the reference frame)
 
 
 class _Tracker:
-    def __init__(self, img0, centres, S, fb_threshold_px, prefilter):
+    """Coarse LK + fine registration of every point, frame by frame, with the reference update.
+
+    *Coarse.*  A point located in one of the last ``_CHAIN_FRAMES`` frames is followed from there by
+    pyramidal LK (small steps, whatever its appearance has become); a point lost for longer is searched
+    from its reference-frame window, started at the displacement of its nearest located neighbours (the
+    scene moves smoothly) or at its own constant-velocity prediction.  Either way with a forward-backward
+    check.  The coarse track only starts the fine registration, which is always against a template.
+
+    *Fine, reference update.*  Each point has an *active template*: its window in the reference frame
+    (drift-free), or after a reference update a window resampled from a later frame at the point's
+    estimated displacement there, so that the registered translation is still the displacement from the
+    reference frame.  A template no longer *fits* when the registration fails or its residual exceeds
+    ``residual_gate`` times the residual against the point's last valid frame (the noise of two frames
+    and the change in one step: the floor that the scene allows).  Then, if the point was valid in one of
+    the last frames, that frame becomes its template (an *update*), and that frame's covariance is added
+    to every later sample (the error the update carries over).  A point on an updated template is
+    registered against its reference-frame template as well and returns to it (drift-free again) as soon
+    as that fits.
+    """
+
+    def __init__(self, img0, centres, S, fb_threshold_px, prefilter, residual_gate):
         import cv2
 
         self.cv2 = cv2
         self.to8 = uint8_mapping(img0)
         self.ref8 = np.ascontiguousarray(self.to8(img0))
-        self.tpl = _Template(centres, S, prefilter)
+        self.tpl = _Template(centres, S, prefilter)      # active templates
         self.tpl.set(self.tpl.patches_from(img0))
+        self.tpl0 = None                                  # original templates, once the reference is updated
         self.p_ref = centres.astype(np.float32).reshape(-1, 1, 2)
         self.fb = fb_threshold_px
         self.prefilter = prefilter
+        self.gate = float(residual_gate)  # 0: no reference update
         self.win = (max(S, 11) | 1, max(S, 11) | 1)
         self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         n = len(centres)
         self.gain = np.ones(n)
         self.offset = np.zeros(n)
         self.shape = img0.shape
+        self.n_updates = np.zeros(n, np.int64)
+        self.n_repeats = 0
+        self._reset()
+
+    def _reset(self):
+        n = self.tpl.n
+        self.base_cov = np.zeros((n, 2, 2))   # carried over by reference updates, px^2
+        self.updated_at = np.full(n, -1)      # frame index of the active template (-1: the reference frame)
+        self.images = {}                      # recent frames: index -> (image, 8-bit image)
+        self.picture = 0                      # number of the current picture (repeated frames share one)
+        self.val_picture = np.full(n, -1)     # picture of each point's last valid sample
+        self.loc = (np.full((n, 2), np.nan), np.full(n, -1))  # last located displacement, its frame
+        # last valid sample: displacement, covariance, gain, offset, frame
+        self.val = (np.full((n, 2), np.nan), np.zeros((n, 2, 2)), np.ones(n), np.zeros(n), np.full(n, -1))
+
+    def set_templates(self, patches: np.ndarray) -> None:
+        """Replace the original templates (e.g. by the average of the first frames); forget the history."""
+        self.tpl.set(patches)
+        self.tpl0 = None
+        self._reset()
 
     def _window_inside(self, d: np.ndarray) -> np.ndarray:
         H, W = self.shape
@@ -213,49 +293,186 @@ class _Tracker:
             return ((c[:, 0] - h - 1 >= 0) & (c[:, 1] - h - 1 >= 0) & (c[:, 0] + h + 2 <= W)
                     & (c[:, 1] + h + 2 <= H))
 
-    def process(self, img: np.ndarray, pred: np.ndarray) -> _FrameOut:
+    def _lk(self, src8, cur, start, guess):
         cv2 = self.cv2
+        start, guess = np.ascontiguousarray(start, np.float32), np.ascontiguousarray(guess, np.float32)
+        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(src8, cur, start, guess.copy(), winSize=self.win, maxLevel=3,
+                                                criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        bwd, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, src8, fwd, start.copy(), winSize=self.win, maxLevel=3,
+                                                criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        fbe = np.linalg.norm((bwd - start).reshape(-1, 2), axis=1)
+        return fwd.reshape(-1, 2), st_f.ravel().astype(bool) & st_b.ravel().astype(bool), fbe
+
+    def _coarse(self, cur, pred, index):
+        """LK displacement, status and forward-backward error of every point (see the class docstring)."""
+        n = self.tpl.n
+        ref = self.p_ref.reshape(-1, 2)
+        d = np.full((n, 2), np.nan)
+        st = np.zeros(n, bool)
+        fbe = np.full(n, np.inf)
+        loc_p, loc_f = self.loc
+        chain = (loc_f >= 0) & (index - loc_f <= _CHAIN_FRAMES) & (loc_f != index)
+        for f in np.unique(loc_f[chain]):
+            sel = np.flatnonzero(chain & (loc_f == f))
+            start = ref[sel] + loc_p[sel]
+            guess = ref[sel] + pred[sel]
+            fwd, s, e = self._lk(self.images[f][1], cur, start, guess)
+            d[sel], st[sel], fbe[sel] = fwd - ref[sel], s, e
+        rest = np.flatnonzero(~chain)
+        if rest.size:
+            guess = pred[rest].copy()
+            held = np.flatnonzero(st & (fbe < self.fb))
+            if held.size >= 3:  # the median displacement of the (up to) 4 nearest points located now
+                from scipy.spatial import cKDTree
+
+                k = min(4, held.size)
+                _, nb = cKDTree(ref[held]).query(ref[rest], k=k)
+                guess = np.median(d[held][np.reshape(nb, (rest.size, k))], axis=1)
+            fwd, s, e = self._lk(self.ref8, cur, ref[rest], ref[rest] + guess)
+            d[rest], st[rest], fbe[rest] = fwd - ref[rest], s, e
+        return d, st, fbe
+
+    def _fine(self, img, tpl, idx, d0):
+        """Register windows ``idx`` of ``tpl`` from ``d0[idx]``; (result, reason per window)."""
+        rr = register_windows(img, tpl.subset(idx), d0[idx], gain0=self.gain[idx], offset0=self.offset[idx],
+                              prefilter_sigma_px=self.prefilter)
+        fine = np.full(idx.size, int(Reason.OK))
+        fine[~rr.inside] = Reason.OUT_OF_FRAME
+        fine[(fine == 0) & ~rr.converged] = Reason.NOT_CONVERGED
+        fine[(fine == 0) & ~(np.linalg.norm(rr.p_xy_px - d0[idx], axis=1) <= 1.0)] = Reason.INCONSISTENT
+        fine[(fine == 0) & ~(np.isfinite(rr.gain) & (rr.gain > 0))] = Reason.NOT_CONVERGED
+        return rr, fine
+
+    def process(self, img: np.ndarray, pred: np.ndarray, index: int, *, update: bool = True) -> _FrameOut:
         n = self.tpl.n
         cur = np.ascontiguousarray(self.to8(img))
-        guess = (self.p_ref + pred.astype(np.float32).reshape(-1, 1, 2)).copy()
-        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(self.ref8, cur, self.p_ref, guess, winSize=self.win, maxLevel=3,
-                                                criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-        bwd, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, self.ref8, fwd, self.p_ref.copy(), winSize=self.win,
-                                                maxLevel=3, criteria=self.criteria,
-                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-        d_lk = (fwd - self.p_ref).reshape(-1, 2).astype(np.float64)
-        fbe = np.linalg.norm((bwd - self.p_ref).reshape(-1, 2), axis=1)
-        st = st_f.ravel().astype(bool) & st_b.ravel().astype(bool)
+        last = max(self.images) if self.images else None
+        if last is not None and np.mean(np.abs(cur.astype(np.int16) - self.images[last][1])) < _REPEAT_GREY:
+            self.n_repeats += int(update)
+        elif last is not None:
+            self.picture += 1
+        d_lk, st, fbe = self._coarse(cur, pred, index)
         reason = np.full(n, int(Reason.OK))
         # out of frame first: by the coarse estimate where LK held, else by the prediction
         where = np.where(st[:, None] & np.isfinite(d_lk), d_lk, pred)
         reason[~self._window_inside(where)] = Reason.OUT_OF_FRAME
         reason[(reason == Reason.OK) & ~st] = Reason.LK_FAILED
         reason[(reason == Reason.OK) & ~(fbe < self.fb)] = Reason.FORWARD_BACKWARD
-        good = reason == Reason.OK
+        good = np.flatnonzero(reason == Reason.OK)
         p = np.full((n, 2), np.nan)
         cov = np.full((n, 2, 2), np.nan)
-        raw = np.where(good[:, None], d_lk, np.nan)
-        if good.any():
-            rr = register_windows(img, self.tpl.ws, np.where(good[:, None], d_lk, 0.0), gain0=self.gain,
-                                  offset0=self.offset, prefilter_sigma_px=self.prefilter)
-            fine = np.full(n, int(Reason.OK))
-            fine[~rr.inside] = Reason.OUT_OF_FRAME
-            fine[(fine == 0) & ~rr.converged] = Reason.NOT_CONVERGED
-            fine[(fine == 0) & ~(np.linalg.norm(rr.p_xy_px - d_lk, axis=1) <= 1.0)] = Reason.INCONSISTENT
-            fine[(fine == 0) & ~(np.isfinite(rr.gain) & (rr.gain > 0))] = Reason.NOT_CONVERGED
-            reason = np.where(good, fine, reason)
-            ok = reason == Reason.OK
-            p[ok] = rr.p_xy_px[ok]
-            cov[ok] = rr.cov_px2[ok]
-            raw[good & np.all(np.isfinite(rr.p_xy_px), axis=1)] = rr.p_xy_px[
-                good & np.all(np.isfinite(rr.p_xy_px), axis=1)]
-            self.gain = np.where(ok, rr.gain, self.gain)
-            self.offset = np.where(ok, rr.offset, self.offset)
-            gain, offset, res = rr.gain, rr.offset, np.where(good, rr.residual_sigma, np.nan)
-        else:
-            gain = offset = res = np.full(n, np.nan)
-        return _FrameOut(p, cov, reason, raw, gain, offset, res)
+        raw = np.full((n, 2), np.nan)
+        gain = np.full(n, np.nan)
+        offset = np.full(n, np.nan)
+        res = np.full(n, np.nan)     # residual against the original template (the grouping's mixed test)
+        if good.size:
+            rr, fine = self._fine(img, self.tpl, good, d_lk)
+            res[good] = rr.residual_sigma
+            fits = fine == Reason.OK
+            if self.gate > 0 and update:
+                fits &= self._fits(img, good, rr, d_lk, index)
+            upd = self.updated_at[good] >= 0
+            if upd.any():
+                # points on an updated template: back to the original one where it fits again
+                k = good[upd]
+                r0, f0 = self._fine(img, self.tpl0, k, d_lk)
+                res[k] = r0.residual_sigma
+                back = (f0 == Reason.OK) & self._fits(img, k, r0, d_lk, index, unknown=False)
+                if back.any():
+                    kb = k[back]
+                    self.tpl.restore(kb, self.tpl0)
+                    self.base_cov[kb] = 0.0
+                    self.updated_at[kb] = -1
+                    _merge(rr, np.searchsorted(good, kb), r0, back)
+                    fine[np.searchsorted(good, kb)] = Reason.OK
+                    fits[np.searchsorted(good, kb)] = True
+            if update and self.gate > 0:
+                # no longer fitting: the last frame where the point was valid becomes its template
+                cand = good[(fine != Reason.OUT_OF_FRAME) & ~fits]
+                cand = self._update(cand, index) if cand.size else cand
+                if cand.size:
+                    r1, f1 = self._fine(img, self.tpl, cand, d_lk)
+                    j = np.searchsorted(good, cand)
+                    _merge(rr, j, r1, slice(None))
+                    fine[j] = f1
+                    fits[j] = (f1 == Reason.OK) & self._fits(img, cand, r1, d_lk, index)
+            fine[(fine == Reason.OK) & ~fits] = Reason.RESIDUAL
+            reason[good] = fine
+            ok = fine == Reason.OK
+            okg = good[ok]
+            p[okg] = rr.p_xy_px[ok]
+            cov[okg] = rr.cov_px2[ok] + self.base_cov[okg]
+            located = np.all(np.isfinite(rr.p_xy_px), axis=1) & (fine != Reason.NOT_CONVERGED)
+            raw[good[located]] = rr.p_xy_px[located]
+            gain[good], offset[good] = rr.gain, rr.offset
+            self.gain[okg] = rr.gain[ok]
+            self.offset[okg] = rr.offset[ok]
+        self._remember(index, img, cur, raw, p, cov, gain, offset)
+        return _FrameOut(p, cov, reason, raw, gain, offset, res, self.updated_at.copy())
+
+    def _fits(self, img, idx, rr, d0, index, unknown: bool = True) -> np.ndarray:
+        """Does the registration ``rr`` of windows ``idx`` fit: residual within ``gate`` times that against the
+        point's last valid frame (registered here for the purpose)?  ``unknown`` for points without a recent
+        valid frame of another picture to compare with."""
+        vp, _, vg, vo, vf = self.val
+        # a repeated picture (frame-rate conversion) fits where the picture fitted: nothing to compare
+        recent = ((vf[idx] >= 0) & (index - vf[idx] <= _CHAIN_FRAMES) & (vf[idx] != index)
+                  & (self.val_picture[idx] != self.picture))
+        out = np.full(idx.size, bool(unknown))
+        if not recent.any():
+            return out
+        k = idx[recent]
+        floor = np.full(k.size, np.nan)
+        for f in np.unique(vf[k]):
+            sel = np.flatnonzero(vf[k] == f)
+            tmp = _Template(self.tpl.centres[k[sel]], self.tpl.S, self.prefilter)
+            use = np.ones(sel.size, bool)
+            patches, okp = _resample_back(self.images[f][0], tmp, vp[k[sel]], vg[k[sel]], vo[k[sel]], use)
+            tmp.set(patches)
+            r = register_windows(img, tmp.ws, d0[k[sel]], gain0=self.gain[k[sel]], offset0=self.offset[k[sel]],
+                                 prefilter_sigma_px=self.prefilter)
+            floor[sel] = np.where(okp & r.converged, r.residual_sigma, np.nan)
+        out[recent] = np.where(np.isfinite(floor), ~(rr.residual_sigma[recent] > self.gate * floor), unknown)
+        return out
+
+    def _remember(self, index, img, cur, raw, p, cov, gain, offset):
+        located = np.all(np.isfinite(raw), axis=1)
+        loc_p, loc_f = self.loc
+        loc_p[located], loc_f[located] = raw[located], index
+        valid = np.all(np.isfinite(p), axis=1)
+        vp, vc, vg, vo, vf = self.val
+        vp[valid], vc[valid], vg[valid], vo[valid], vf[valid] = p[valid], cov[valid], gain[valid], offset[valid], index
+        self.val_picture[valid] = self.picture
+        self.images[index] = (img, cur)
+        keep = set(loc_f[loc_f >= index - _CHAIN_FRAMES]) | set(vf[vf >= index - _CHAIN_FRAMES])
+        for f in [f for f in self.images if f not in keep]:
+            del self.images[f]
+
+    def _update(self, idx: np.ndarray, index: int) -> np.ndarray:
+        """Windows ``idx`` take their template from their last valid frame (if recent); the indices updated."""
+        vp, vc, vg, vo, vf = self.val
+        idx = idx[(vf[idx] >= 0) & (index - vf[idx] <= _CHAIN_FRAMES) & (vf[idx] != index)]
+        if self.tpl0 is None and idx.size:
+            self.tpl0 = self.tpl.copy()
+        done = []
+        for f in np.unique(vf[idx]):
+            sel = idx[vf[idx] == f]
+            use = np.zeros(self.tpl.n, bool)
+            use[sel] = True
+            patches, ok = _resample_back(self.images[f][0], self.tpl, vp, vg, vo, use)
+            sel = sel[ok[sel]]
+            self.tpl.replace(sel, patches[sel])
+            self.base_cov[sel] = vc[sel]
+            self.updated_at[sel] = f
+            self.n_updates[sel] += 1
+            done.append(sel)
+        return np.sort(np.concatenate(done)) if done else idx[:0]
+
+
+def _merge(rr, j, other, sel) -> None:
+    """Overwrite entries ``j`` of registration result ``rr`` by ``other[sel]`` (in place)."""
+    for name in ("p_xy_px", "cov_px2", "gain", "offset", "residual_sigma"):
+        getattr(rr, name)[j] = getattr(other, name)[sel]
 
 
 @dataclass(frozen=True)
@@ -282,9 +499,89 @@ class PointGroups:
     noise_px2: np.ndarray
 
 
+def _track_correlation(d: np.ndarray, min_overlap: int = 8) -> np.ndarray:
+    """Correlation of every two points' tracks over the frames where both are valid.
+
+    ``d`` is ``(n_frames, n, 2)`` with NaN where invalid; x and y are taken together (each centred over
+    the common frames).  Pairs with fewer than ``min_overlap`` common frames get 0.  Pairwise-complete
+    statistics, so that a point lost in some frames (out of frame, occluded) still correlates with the
+    points it moves with.
+    """
+    m = np.all(np.isfinite(d), axis=2).astype(np.float64)       # (T, n)
+    u = np.where(m[..., None] > 0, d, 0.0)                       # (T, n, 2)
+    N = m.T @ m                                                   # common frames of i and j
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cov = np.zeros_like(N)
+        var_i = np.zeros_like(N)
+        for c in range(2):
+            x = u[..., c]
+            s_ij = x.T @ x                                        # sum over common frames of x_i x_j
+            s_i = x.T @ m                                         # [i, j]: sum of x_i over frames common with j
+            q_i = (x * x).T @ m                                   # [i, j]: sum of x_i^2 over common frames
+            cov += s_ij - s_i * s_i.T / N
+            var_i += q_i - s_i * s_i / N
+        c = cov / np.sqrt(var_i * var_i.T)
+    c[~(N >= min_overlap) | ~np.isfinite(c)] = 0.0
+    np.fill_diagonal(c, 1.0)
+    return c
+
+
+def _weighted_quantile(v: np.ndarray, w: np.ndarray, q: float) -> float:
+    ok = np.isfinite(v) & (w > 0)
+    if not ok.any():
+        return float("nan")
+    o = np.argsort(v[ok])
+    c = np.cumsum(w[ok][o])
+    return float(v[ok][o][np.searchsorted(c, q * c[-1])])
+
+
+def _smooth_amplitude(d: np.ndarray, xy: np.ndarray | None, tol: float = 0.2) -> np.ndarray:
+    """Which points of one group move by the amount their neighbourhood implies.
+
+    Each point's *amplitude* is its regression on the group's principal track (over its valid frames;
+    signed: a rotation moves the two sides oppositely).  Over one rigid or smoothly deforming part seen
+    in perspective, the amplitude is close to a linear function of image position (exactly so for a
+    rigid rotation or an affine view); it is fitted robustly (with positions; a constant for fewer than
+    six points or without positions), and a point more than ``tol`` (relative) off the fit is not
+    smooth: its window straddles parts that move differently.
+    """
+    T, m, _ = d.shape
+    with warnings.catch_warnings():  # points never valid: NaN means, as intended
+        warnings.simplefilter("ignore", RuntimeWarning)
+        u = d - np.nanmean(d, axis=0)
+    ok = np.all(np.isfinite(u), axis=2)
+    u0 = np.where(ok[..., None], u, 0.0).transpose(1, 0, 2).reshape(m, 2 * T)
+    ref = np.linalg.svd(u0, full_matrices=False)[2][0]            # principal track (2T,)
+    w = np.stack([ok.T, ok.T], 2).reshape(m, 2 * T).astype(np.float64)  # valid mask, laid out as u0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        amp = (u0 @ ref) / (w @ (ref * ref))
+    if np.nanmedian(amp) < 0:
+        amp = -amp
+    scale = np.nanmedian(np.abs(amp))
+    if not np.isfinite(scale) or scale <= 0:
+        return np.zeros(m, bool)
+    A = np.ones((m, 1))
+    if xy is not None and m >= 6:
+        c = xy - xy.mean(axis=0)
+        A = np.column_stack([A, c / max(float(np.abs(c).max()), 1.0)])
+    use = np.isfinite(amp)
+    pred = np.full(m, np.nan)
+    for _ in range(5):  # iteratively re-fitted without the points off the fit
+        if use.sum() < A.shape[1]:
+            break
+        coef = np.linalg.lstsq(A[use], amp[use], rcond=None)[0]
+        pred = A @ coef
+        new = np.abs(amp - pred) <= tol * np.maximum(np.abs(pred), 0.25 * scale)
+        if np.array_equal(new, use):
+            break
+        use = new
+    return np.abs(amp - pred) <= tol * np.maximum(np.abs(pred), 0.25 * scale)
+
+
 def group_points(dxy_px: np.ndarray, sigma_px: np.ndarray, *, threshold: float = 0.5,
                  static_ratio: float = _STATIC_ENERGY_RATIO, residual_ratio: np.ndarray | None = None,
-                 max_residual_ratio: float = _MIXED_RESIDUAL_RATIO) -> PointGroups:
+                 max_residual_ratio: float = _MIXED_RESIDUAL_RATIO, xy_px: np.ndarray | None = None
+                 ) -> PointGroups:
     """Group points that move together; points whose motion is within their noise are ``static``.
 
     Parameters
@@ -324,34 +621,30 @@ def group_points(dxy_px: np.ndarray, sigma_px: np.ndarray, *, threshold: float =
     if moving.size == 1:
         groups = [moving]
     elif moving.size > 1:
-        u = d[:, moving, :] - np.nanmean(d[:, moving, :], axis=0)
-        u = np.nan_to_num(u, nan=0.0).transpose(1, 2, 0).reshape(moving.size, -1)
-        norm = np.linalg.norm(u, axis=1)
-        c = (u @ u.T) / np.outer(norm, norm)
-        dist = np.clip(1.0 - np.abs(c), 0.0, 2.0)
+        dist = np.clip(1.0 - np.abs(_track_correlation(d[:, moving, :])), 0.0, 2.0)
         iu = np.triu_indices(moving.size, 1)
         lab = fcluster(linkage(dist[iu], method="average"), t=threshold, criterion="distance")
         groups = [moving[lab == k] for k in np.unique(lab)]
     # a point that moves with its group but by a different amount (its window straddles the edge of a
-    # moving part and also sees the static background) would bias the group's mean: it goes to "mixed"
+    # moving part and also sees the static background) would bias the group's mean: it goes to "mixed" when
+    # its residual is above its group's, or its amplitude is off the group's smooth amplitude field
     mixed = []
     kept = []
-    if residual_ratio is not None:
-        rr_ = np.asarray(residual_ratio, float)
-        bad = ~(rr_ <= max_residual_ratio)
-        mixed += [k for g in groups for k in g if bad[k]]
-        groups = [g[~bad[g]] for g in groups]
+    rr_ = None if residual_ratio is None else np.asarray(residual_ratio, float)
+    n_valid = np.sum(np.all(np.isfinite(d), axis=2), axis=0)
     for g in groups:
+        if rr_ is not None:
+            # relative to the group: where the whole part's appearance changes (rotation, perspective) every
+            # point's residual rises.  The group's level is its lower quartile weighted by valid samples (a
+            # point valid only near rest has a low one; straddling windows may be nearly half of a group)
+            level = _weighted_quantile(rr_[g], n_valid[g], 0.25)
+            off = ~(rr_[g] <= max_residual_ratio * max(level, 1.0))
+            mixed += list(g[off])
+            g = g[~off]
         if g.size >= 3:
-            with warnings.catch_warnings():  # frames where the whole group is invalid give NaN, as intended
-                warnings.simplefilter("ignore", RuntimeWarning)
-                ref = np.nanmedian(d[:, g, :], axis=1)
-                ref = ref - np.nanmean(ref, axis=0)
-            rr = float(np.nansum(ref * ref))
-            slope = np.array([np.nansum((d[:, k, :] - np.nanmean(d[:, k, :], axis=0)) * ref) / rr for k in g])
-            good = (slope > 0.8) & (slope < 1.25)
-            mixed += list(g[~good])
-            g = g[good]
+            off = ~_smooth_amplitude(d[:, g, :], None if xy_px is None else np.asarray(xy_px, float)[g])
+            mixed += list(g[off])
+            g = g[~off]
         if g.size:
             kept.append(g)
     groups = sorted(kept, key=lambda g: -float(np.mean(energy[g])))
@@ -389,10 +682,20 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
+def _drift_free_fraction(R: np.ndarray, ref_frame: np.ndarray) -> list:
+    """Per point: the fraction of its valid samples registered against the reference frame itself."""
+    ok = R == Reason.OK
+    m = ok.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = (ok & (ref_frame < 0)).sum(axis=0) / m
+    return [None if k == 0 else float(v) for k, v in zip(m, f)]
+
+
 def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=None, max_points: int = 50,
                    quality_level: float = 0.01, min_distance_px: float = 10, window_px: int = 21,
                    fb_threshold_px: float = 0.5, group: bool = True, group_threshold: float = 0.5,
-                   n_template_frames: int = 10, prefilter_sigma_px: float = 0.0, names: Sequence[str] | None = None,
+                   n_template_frames: int = 10, prefilter_sigma_px: float = 0.0, residual_gate: float = 1.5,
+                   names: Sequence[str] | None = None,
                    source_name: str = "video",
                    progress: Callable[[int, int | None], None] | None = None) -> list[Tracks]:
     """Track natural features (texture, no marker) without drift, with a per-point sigma.
@@ -422,6 +725,14 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
         Frames averaged into each point's reference window.
     prefilter_sigma_px : float
         Gaussian low-pass of template and frames before the fine registration, px (0: none).
+    residual_gate : float
+        Reference update (large motion, turning or deforming texture): a point's template no longer fits
+        when its registration residual exceeds this multiple of its residual against its last valid frame
+        (the noise of two frames plus one step of change); its template is then taken from that frame,
+        and that frame's covariance is carried into every later sample (see ``_Tracker``).  The point
+        returns to its reference-frame template as soon as that fits again; ``settings`` records the
+        updates per point and the fraction of drift-free samples.  A sample that fits no template is
+        invalid (``residual``).  0: never update (strictly drift-free; no residual check).
     names : list of str, optional
         Target names when not grouping.
     source_name : str
@@ -475,7 +786,9 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
         centres, owner = _detect(img0, to8, rois, max_points, quality_level, min_distance_px, half, source_name)
         ref = centres.astype(np.float64)
     n = len(centres)
-    tr = _Tracker(img0, centres, S, fb_threshold_px, float(prefilter_sigma_px))
+    if not float(residual_gate) >= 0:
+        raise OptivibError(f"--residual-gate {residual_gate}: expected a ratio > 1, or 0 (no reference update)")
+    tr = _Tracker(img0, centres, S, fb_threshold_px, float(prefilter_sigma_px), float(residual_gate))
 
     # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
     n_tpl = max(int(n_template_frames), 1)
@@ -484,18 +797,23 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
     if len(buf) > 1:
         acc = tr.tpl.patches_from(img0)
         pred = np.zeros((n, 2))
-        for _, _, im in buf[1:]:
-            out = tr.process(im, pred)
+        first_res = np.full(n, np.nan)  # residual of the first frame registered to frame 0: noise of two frames
+        for index, _, im in buf[1:]:
+            out = tr.process(im, pred, int(index), update=False)
             ok = out.reason == Reason.OK
             pred = np.where(ok[:, None], out.p, pred)
+            first_res = np.where(np.isnan(first_res) & ok, out.residual, first_res)
+            # a frame whose window no longer matches frame 0 as well (the part rotates, deforms) would blur
+            # the template: only frames registered within the noise are averaged
+            ok &= ~(out.residual > _TEMPLATE_RESIDUAL_RATIO * first_res)
             back, used = _resample_back(im, tr.tpl, out.p, out.gain, out.offset, ok)
             acc[used] += back[used]
             count += used
-        tr.tpl.set(acc / count[:, None, None])
+        tr.set_templates(acc / count[:, None, None])
         tr.gain[:] = 1.0
         tr.offset[:] = 0.0
 
-    frames, times, Ps, COVs, Rs, RES = [], [], [], [], [], []
+    frames, times, Ps, COVs, Rs, RES, REF = [], [], [], [], [], [], []
     last = np.zeros((n, 2))   # last located estimate
     vel = np.zeros((n, 2))    # its velocity, px/frame (from two consecutive located frames)
     age = np.zeros(n)         # frames since it was located
@@ -504,13 +822,14 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
     def step(index, t_s, im):
         nonlocal last, vel, age, prev_ok
         pred = last + vel * (age + 1)[:, None]  # constant velocity, also through a loss (out_of_frame)
-        out = tr.process(im, pred)
+        out = tr.process(im, pred, int(index))
         frames.append(int(index))
         times.append(float(t_s))
         Ps.append(out.p)
         COVs.append(out.cov)
         Rs.append(out.reason)
         RES.append(out.residual)
+        REF.append(out.ref_frame)
         located = np.all(np.isfinite(out.raw), axis=1)
         vel = np.where((located & prev_ok)[:, None], out.raw - last, vel)
         last = np.where(located[:, None], out.raw, last)
@@ -537,18 +856,27 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
                     fb_threshold_px=float(fb_threshold_px), group=bool(group), group_threshold=float(group_threshold),
                     n_template_frames=n_tpl, template_frames_averaged=[int(c) for c in count],
                     prefilter_sigma_px=float(prefilter_sigma_px), interpolant="quintic B-spline",
-                    reference_frame=int(first.index), n_points_total=n,
+                    reference_frame=int(first.index), n_points_total=n, residual_gate=float(residual_gate),
+                    reference_updates=[int(v) for v in tr.n_updates], repeated_frames=int(tr.n_repeats),
+                    drift_free_fraction=_drift_free_fraction(R, np.array(REF)),
                     elapsed_s=time.perf_counter() - t_start)
+    if tr.n_repeats > 0.1 * len(frames):
+        logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
+                       "distinct pictures per second; a repeated frame is not a new measurement, and its "
+                       "time stamp is not when its picture was taken", source_name, tr.n_repeats, len(frames),
+                       (len(frames) - tr.n_repeats) / max(times_a[-1] - times_a[0], 1e-12))
     sig = np.sqrt(np.trace(COV, axis1=2, axis2=3) / 2.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        level = np.nanmedian(np.array(RES, float), axis=0)
+        level = np.nanmedian(np.where(R == Reason.OK, np.array(RES, float), np.nan), axis=0)
+    # a template averaged from k frames leaves residual noise sqrt(1 + 1/k) times the frame's: make it comparable
+    level = level / np.sqrt(1.0 + 1.0 / count)
     # the residual of a clean window is the image noise: the lower decile over the points is that floor
     res_ratio = level / np.nanpercentile(level, 10) if np.isfinite(level).any() else level
     settings["residual_ratio"] = [float(v) for v in res_ratio]
     if group:
         g = group_points(np.where((R == Reason.OK)[..., None], P, np.nan), sig, threshold=group_threshold,
-                         residual_ratio=res_ratio)
+                         residual_ratio=res_ratio, xy_px=ref)
         labels, members = g.names, g.members
         settings["energy_px2"] = g.energy_px2.tolist()
     else:
