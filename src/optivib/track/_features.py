@@ -369,15 +369,19 @@ class _Tracker:
             rr, fine = self._fine(img, self.tpl, good, d_lk)
             res[good] = rr.residual_sigma
             fits = fine == Reason.OK
-            if self.gate > 0 and update:
-                fits &= self._fits(img, good, rr, d_lk, index)
             upd = self.updated_at[good] >= 0
+            # the floor of every registered point, once per frame (all three fit tests below use it)
+            floor = np.full(n, np.nan)
+            if self.gate > 0 and (update or upd.any()):
+                floor[good] = self._floor(img, good, d_lk, index)
+            if self.gate > 0 and update:
+                fits &= self._fits(rr, floor[good])
             if upd.any():
                 # points on an updated template: back to the original one where it fits again
                 k = good[upd]
                 r0, f0 = self._fine(img, self.tpl0, k, d_lk)
                 res[k] = r0.residual_sigma
-                back = (f0 == Reason.OK) & self._fits(img, k, r0, d_lk, index, unknown=False)
+                back = (f0 == Reason.OK) & self._fits(r0, floor[k], unknown=False)
                 if back.any():
                     kb = k[back]
                     self.tpl.restore(kb, self.tpl0)
@@ -395,7 +399,7 @@ class _Tracker:
                     j = np.searchsorted(good, cand)
                     _merge(rr, j, r1, slice(None))
                     fine[j] = f1
-                    fits[j] = (f1 == Reason.OK) & self._fits(img, cand, r1, d_lk, index)
+                    fits[j] = (f1 == Reason.OK) & self._fits(r1, floor[cand])
             fine[(fine == Reason.OK) & ~fits] = Reason.RESIDUAL
             reason[good] = fine
             ok = fine == Reason.OK
@@ -410,19 +414,16 @@ class _Tracker:
         self._remember(index, img, cur, raw, p, cov, gain, offset)
         return _FrameOut(p, cov, reason, raw, gain, offset, res, self.updated_at.copy())
 
-    def _fits(self, img, idx, rr, d0, index, unknown: bool = True) -> np.ndarray:
-        """Does the registration ``rr`` of windows ``idx`` fit: residual within ``gate`` times that against the
-        point's last valid frame (registered here for the purpose)?  ``unknown`` for points without a recent
-        valid frame of another picture to compare with."""
+    def _floor(self, img, idx, d0, index) -> np.ndarray:
+        """Residual of windows ``idx`` against the point's last valid frame (registered here for the purpose),
+        grey levels; NaN for points without a recent valid frame of another picture to compare with."""
         vp, _, vg, vo, vf = self.val
         # a repeated picture (frame-rate conversion) fits where the picture fitted: nothing to compare
         recent = ((vf[idx] >= 0) & (index - vf[idx] <= _CHAIN_FRAMES) & (vf[idx] != index)
                   & (self.val_picture[idx] != self.picture))
-        out = np.full(idx.size, bool(unknown))
-        if not recent.any():
-            return out
+        floor = np.full(idx.size, np.nan)
         k = idx[recent]
-        floor = np.full(k.size, np.nan)
+        fk = np.full(k.size, np.nan)
         for f in np.unique(vf[k]):
             sel = np.flatnonzero(vf[k] == f)
             tmp = _Template(self.tpl.centres[k[sel]], self.tpl.S, self.prefilter)
@@ -431,9 +432,14 @@ class _Tracker:
             tmp.set(patches)
             r = register_windows(img, tmp.ws, d0[k[sel]], gain0=self.gain[k[sel]], offset0=self.offset[k[sel]],
                                  prefilter_sigma_px=self.prefilter)
-            floor[sel] = np.where(okp & r.converged, r.residual_sigma, np.nan)
-        out[recent] = np.where(np.isfinite(floor), ~(rr.residual_sigma[recent] > self.gate * floor), unknown)
-        return out
+            fk[sel] = np.where(okp & r.converged, r.residual_sigma, np.nan)
+        floor[recent] = fk
+        return floor
+
+    def _fits(self, rr, floor, unknown: bool = True) -> np.ndarray:
+        """Does the registration ``rr`` fit: residual within ``gate`` times ``floor`` (:meth:`_floor` of the
+        same windows)?  ``unknown`` where there is no floor."""
+        return np.where(np.isfinite(floor), ~(rr.residual_sigma > self.gate * floor), unknown)
 
     def _remember(self, index, img, cur, raw, p, cov, gain, offset):
         located = np.all(np.isfinite(raw), axis=1)
