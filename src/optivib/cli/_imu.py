@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import logging
 import math
@@ -38,10 +37,6 @@ def _positive(ctx, param, value):
     if value is not None and not (math.isfinite(value) and value > 0):
         raise OptivibError(f"{param.opts[0]} {value:g}: expected a number > 0")
     return value
-
-
-def _g(v: float) -> str:
-    return f"{float(v):.9g}" if math.isfinite(v) else "nan"
 
 
 @click.command("imu", context_settings={"help_option_names": ["-h", "--help"]})
@@ -184,6 +179,7 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
                          orientation_csv, world_axis, window_s, summary, out_csv, plot_path)
 
     from ..io import atomic_path, atomic_write, ensure_output_dir
+    from ..io._csvfile import write_csv_table
     from ..io._tables import to_jsonable
 
     ensure_output_dir(out_csv.parent if str(out_csv.parent) else ".")
@@ -191,10 +187,8 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
         ensure_output_dir(plot_path.parent if str(plot_path.parent) else ".")
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(atomic_write(out_csv))
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(COLUMNS)
-        w.writerows([_g(ti), _g(ai), _g(vi), _g(di), str(int(oki)), ri]
-                    for ti, ai, vi, di, oki, ri in zip(vib.t_s, vib.acc_m_s2, vib.vel_m_s, disp_mm, ok, vib.reason))
+        write_csv_table(f, COLUMNS, (vib.t_s, vib.acc_m_s2, vib.vel_m_s, disp_mm, ok, vib.reason),
+                        ("%.9g", "%.9g", "%.9g", "%.9g", "%d", "%s"))
         f = stack.enter_context(atomic_write(out_json))
         json.dump(to_jsonable(record), f, indent=2, allow_nan=False)
         f.write("\n")

@@ -1,14 +1,41 @@
-"""Reading the CSV tables optivib and its users write: one reader, one set of one-line errors."""
+"""Reading the CSV tables optivib and its users write: one reader, one set of one-line errors.
+
+:func:`read_csv_rows` is the precise reader (the standard library's :mod:`csv`): quoted
+fields, blank rows, short rows, and a one-line :class:`OptivibError` naming the file and
+the line for anything wrong.  :func:`read_csv_columns` gives the same table by column,
+with a fast path for numeric columns: a file without quotes, blank rows or rows of
+another width is split and converted in C by :func:`numpy.loadtxt` (only the columns
+asked for are converted; text columns are split on demand).  Any other file, and any
+file the fast path cannot read, goes through :func:`read_csv_rows`, so its messages
+are the only ones a bad file ever gets.
+"""
 
 from __future__ import annotations
 
+import codecs
 import csv
+import io
 import os
+import re
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["read_csv_rows"]
+__all__ = ["CsvColumns", "CsvNumberError", "read_csv_columns", "read_csv_rows"]
+
+#: a row of nothing but separators and blanks, between two line ends (the precise reader skips it)
+_BLANK_ROW = re.compile(r"\n(?:[^\S\n]|,)*\n")
+
+
+def _check_path(path: Path, what: str) -> None:
+    kind = f"{what} " if what else ""
+    if not path.exists():
+        raise OptivibError(f"{path}: {kind}file not found")
+    if path.is_dir():
+        raise OptivibError(f"{path}: is a folder, expected a {kind}CSV file")
 
 
 def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bool = False
@@ -31,11 +58,7 @@ def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bo
         of the wrong width, not UTF-8 text or not CSV, unreadable.
     """
     path = Path(path)
-    kind = f"{what} " if what else ""
-    if not path.exists():
-        raise OptivibError(f"{path}: {kind}file not found")
-    if path.is_dir():
-        raise OptivibError(f"{path}: is a folder, expected a {kind}CSV file")
+    _check_path(path, what)
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.reader(f)
@@ -58,3 +81,257 @@ def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bo
     except (UnicodeDecodeError, csv.Error) as exc:
         raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
     return header, rows
+
+
+class CsvNumberError(ValueError):
+    """A cell of a column read as numbers holds something else; the caller words the message.
+
+    Attributes
+    ----------
+    column : str
+        Column name.
+    row : int
+        Index of the row (0 = first data row; ``CsvColumns.line[row]`` is its file line).
+    text : str
+        The cell as written.
+    """
+
+    def __init__(self, column: str, row: int, text: str):
+        super().__init__(f"column {column!r}, row {row}: {text!r} is not a number")
+        self.column, self.row, self.text = column, row, text
+
+
+class CsvColumns:
+    """A CSV table by column: the result of :func:`read_csv_columns`.
+
+    Attributes
+    ----------
+    path : Path
+        File read.
+    header : list of str
+        Column names, stripped.
+    line : (n,) ndarray of int
+        File line of each data row (header = line 1).
+    fast : bool
+        True when the file took the fast path (for benchmarks and tests).
+    """
+
+    def __init__(self, path: Path, header: list[str], line: np.ndarray, *, text: str | None = None,
+                 rows: list[list[str]] | None = None):
+        self.path, self.header, self.line = path, header, line
+        self.fast = rows is None
+        self._text = text          # fast path: the file's text (\n line ends), for numpy.loadtxt
+        self._rows = rows          # precise reader: the fields of every row
+        self._lines: list[str] | None = None  # fast path: the data lines, split on demand
+        self._floats: dict[str, np.ndarray] = {}
+        self._cells: dict[str, list[str]] = {}
+
+    def __len__(self) -> int:
+        return int(self.line.shape[0])
+
+    def _index(self, name: str) -> int:
+        try:
+            return self.header.index(name)
+        except ValueError:
+            raise OptivibError(f"{self.path}: no column {name!r}; available: {', '.join(self.header)}") from None
+
+    def text(self, name: str) -> list[str]:
+        """The cells of column ``name`` as written (not stripped)."""
+        if name not in self._cells:
+            k = self._index(name)
+            if self._rows is not None:
+                self._cells[name] = [r[k] for r in self._rows]
+            else:
+                self._cells[name] = [s.split(",")[k] for s in self._data_lines()]
+        return self._cells[name]
+
+    def cell(self, name: str, row: int) -> str:
+        """The cell of column ``name`` in data row ``row`` (0 = first), as written."""
+        k = self._index(name)
+        return self._rows[row][k] if self._rows is not None else self._data_lines()[row].split(",")[k]
+
+    def _data_lines(self) -> list[str]:
+        if self._lines is None:
+            self._lines = self._text.split("\n")[1:len(self) + 1]
+        return self._lines
+
+    def floats(self, name: str) -> np.ndarray:
+        """Column ``name`` as float64; empty (or blank) cells are NaN.
+
+        Raises
+        ------
+        CsvNumberError
+            At the first cell that is neither empty nor a number.
+        """
+        self.parse([name])
+        if name not in self._floats:
+            self._floats[name] = _cells_to_floats(name, self.text(name))
+        return self._floats[name]
+
+    def parse(self, names: Sequence[str]) -> None:
+        """Convert columns ``names`` to numbers in one C pass, where the file took the fast path.
+
+        :meth:`floats` then returns them without parsing again.  A column with an empty
+        or non-numeric cell is left to :meth:`floats`, which converts it cell by cell
+        (and reports the bad cell).
+        """
+        todo = [n for n in dict.fromkeys(names) if n not in self._floats]
+        if not todo or self._text is None or not len(self):
+            return
+        ks = [self._index(n) for n in todo]
+        try:
+            block = np.loadtxt(io.StringIO(self._text), delimiter=",", skiprows=1, usecols=ks, comments=None,
+                               dtype=np.float64, ndmin=2)
+        except ValueError:  # an empty or non-numeric cell in one of them: find which, column by column
+            if len(todo) > 1:
+                for n in todo:
+                    self.parse([n])
+            return
+        self._floats.update(zip(todo, np.array(block.T)))
+
+
+def _cells_to_floats(name: str, cells: list[str]) -> np.ndarray:
+    """Text cells to float64 (empty -> NaN), the precise way."""
+    try:
+        return np.array(cells, dtype=np.float64)
+    except ValueError:
+        pass
+    out = np.empty(len(cells))
+    for i, text in enumerate(cells):
+        s = text.strip()
+        if s == "":
+            out[i] = np.nan
+            continue
+        try:
+            out[i] = float(s)
+        except ValueError:
+            raise CsvNumberError(name, i, text) from None
+    return out
+
+
+def read_csv_columns(path: str | os.PathLike, *, what: str = "", pad_short_rows: bool = False) -> CsvColumns:
+    """The table of a CSV text file by column, numeric columns parsed in C where the file allows it.
+
+    The same table as :func:`read_csv_rows` (same header, rows, line numbers and errors):
+    a file without quote characters, blank rows, rows of another width, lone carriage
+    returns or NUL bytes is split with :func:`numpy.loadtxt`; any other file is read by
+    :func:`read_csv_rows`.  Numbers are parsed when asked for
+    (:meth:`CsvColumns.floats`, :meth:`CsvColumns.parse`), only in the columns asked for.
+
+    Parameters
+    ----------
+    path : path
+    what : str, optional
+        What the file is, for the messages.
+    pad_short_rows : bool, default False
+        As in :func:`read_csv_rows`.
+
+    Returns
+    -------
+    CsvColumns
+
+    Raises
+    ------
+    OptivibError
+        The messages of :func:`read_csv_rows`.
+    """
+    path = Path(path)
+    _check_path(path, what)
+    fast = _fast_split(path)
+    if fast is not None:
+        header, n, text = fast
+        return CsvColumns(path, header, np.arange(2, n + 2), text=text)
+    header, numbered = read_csv_rows(path, what=what, pad_short_rows=pad_short_rows)
+    return CsvColumns(path, header, np.array([n for n, _ in numbered], dtype=np.int64),
+                      rows=[r for _, r in numbered])
+
+
+def _blank(line: str) -> bool:
+    return not line.replace(",", "").strip()
+
+
+def _fast_split(path: Path) -> tuple[list[str], int, str] | None:
+    """``(header, number of data rows, text)`` of a plain CSV file, or None (leave it to the precise reader).
+
+    Plain: UTF-8, no quote character, no NUL byte, no carriage return but in CRLF line
+    ends, no blank row, every row as wide as the header.
+    """
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8):]
+    if b'"' in data or b"\x00" in data:
+        return None
+    if b"\r" in data:
+        if data.count(b"\r") != data.count(b"\r\n"):
+            return None
+        data = data.replace(b"\r\n", b"\n")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    head, _, _ = text.partition("\n")
+    tail = text[text.rfind("\n") + 1:]
+    if _blank(head) or (tail and _blank(tail)) or _BLANK_ROW.search(text):
+        return None
+    # separators per line, in C: the positions of the commas between the line ends
+    buf = np.frombuffer(data, np.uint8)
+    ends = np.flatnonzero(buf == ord("\n"))
+    if tail:
+        ends = np.r_[ends, buf.size]
+    if ends.size < 2:
+        return None
+    commas = np.diff(np.searchsorted(np.flatnonzero(buf == ord(",")), ends), prepend=0)
+    if np.any(commas != head.count(",")):
+        return None
+    return [h.strip() for h in head.split(",")], int(ends.size - 1), text
+
+
+#: rows formatted per write by :func:`write_csv_table`
+_WRITE_CHUNK_ROWS = 65536
+
+
+def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequence[str]) -> None:
+    """Write a header row and the rows of ``columns`` to the text file ``f``, as :class:`csv.writer` would.
+
+    Each row is formatted by one printf-style operation (``"%.9g,%.9g,%d,%s\\n" % row``),
+    so a table of a million rows takes a second rather than several.
+
+    Parameters
+    ----------
+    f : text file
+        Open for writing (``newline=""`` or as :func:`optivib.io.atomic_write` opens it).
+    header : sequence of str
+        Column names.
+    columns : sequence of (n,) array_like
+        The columns, all of one length.
+    formats : sequence of str
+        One printf conversion per column: a float conversion (``"%.9g"``, ``"%.6f"``, ...;
+        a non-finite value is written ``nan``), ``"%d"`` (integers, booleans as 0/1) or
+        ``"%s"`` (text, quoted where :mod:`csv` would quote it).
+    """
+    csv.writer(f, lineterminator="\n").writerow(header)
+    cells = []
+    for col, spec in zip(columns, formats, strict=True):
+        if spec == "%s":
+            text = [str(v) for v in col]
+            quote = {v: _csv_cell(v) for v in set(text) if _csv_cell(v) != v}
+            cells.append([quote.get(v, v) for v in text] if quote else text)
+        elif spec == "%d":
+            cells.append(np.asarray(col).astype(np.int64).tolist())
+        else:
+            x = np.asarray(col, dtype=np.float64)
+            cells.append(np.where(np.isfinite(x), x, np.nan).tolist())
+    row = ",".join(formats) + "\n"
+    rows = list(zip(*cells))
+    for i in range(0, len(rows), _WRITE_CHUNK_ROWS):
+        f.write("".join(map(row.__mod__, rows[i:i + _WRITE_CHUNK_ROWS])))
+
+
+def _csv_cell(text: str) -> str:
+    """``text`` as :class:`csv.writer` writes one cell (quoted when it holds a comma, quote or line end)."""
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerow([text])
+    return out.getvalue()[:-1]

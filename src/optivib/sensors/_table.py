@@ -354,6 +354,7 @@ def read_sensor_table(path: str | os.PathLike, *, channels=None, time_column: st
         src_units[name] = u
 
     # time stamps
+    reader.parse([time_column, *chosen])
     t = reader.floats(time_column)
     n = t.shape[0]
     if n < MIN_SAMPLES:
@@ -466,65 +467,55 @@ class _Columns:
         if dups:
             raise OptivibError(f"{self.path}: column {', '.join(map(repr, dups))} appears more than once in the header")
 
+    def parse(self, names) -> None:
+        """Convert the columns ``names`` to numbers in one pass where the format allows it (CSV)."""
+
     def valid_flags(self) -> np.ndarray | None:
         """The file's ``valid`` column (any case) as booleans, or None without one."""
         name = next((h for h in self.header if h.lower() == "valid"), None)
         if name is None:
             return None
         values = self._raw(name)
-        out = np.empty(len(values), bool)
-        for i, v in enumerate(values):
-            s = str(v).strip().lower()
-            if s in _TRUE:
-                out[i] = True
-            elif s in _FALSE:
-                out[i] = False
-            else:
-                raise OptivibError(f"{self.path} {self.where(i)}: column {name!r} is {v!r}, expected 1 or 0")
+        text = np.char.lower(np.char.strip(np.asarray(values, dtype=str)))
+        out = np.isin(text, list(_TRUE))
+        bad = np.flatnonzero(~out & ~np.isin(text, list(_FALSE)))
+        if bad.size:
+            i = int(bad[0])
+            raise OptivibError(f"{self.path} {self.where(i)}: column {name!r} is {values[i]!r}, expected 1 or 0")
         return out
 
 
 class _CsvColumns(_Columns):
-    """Columns of a CSV file as text, with the file line of each row."""
+    """Columns of a CSV file (:func:`optivib.io._csvfile.read_csv_columns`), with the file line of each row."""
 
     def __init__(self, path: Path):
-        from ..io._csvfile import read_csv_rows
+        from ..io._csvfile import read_csv_columns
 
         self.path = path
-        self.header, numbered = read_csv_rows(path)
-        lines = [n for n, _ in numbered]
-        rows = [r for _, r in numbered]
+        self.table = read_csv_columns(path)
+        self.header = self.table.header
         self._check_unique_header()
-        self.lines = lines
-        self.cols = list(zip(*rows)) if rows else [() for _ in self.header]
+
+    def parse(self, names) -> None:
+        self.table.parse(names)
 
     def where(self, i: int) -> str:
-        return f"line {self.lines[i]}"
+        return f"line {self.table.line[i]}"
 
     def cell(self, name: str, i: int) -> str:
-        return self.cols[self.header.index(name)][i].strip()
+        return self.table.cell(name, i).strip()
 
     def floats(self, name: str) -> np.ndarray:
-        col = self.cols[self.header.index(name)]
+        from ..io._csvfile import CsvNumberError
+
         try:
-            return np.array(col, dtype=np.float64)
-        except ValueError:
-            pass
-        out = np.empty(len(col))
-        for i, text in enumerate(col):
-            s = text.strip()
-            if s == "":
-                out[i] = np.nan
-                continue
-            try:
-                out[i] = float(s)
-            except ValueError:
-                raise OptivibError(f"{self.path} line {self.lines[i]}: column {name!r} is {text!r}, "
-                                   "expected a number") from None
-        return out
+            return self.table.floats(name)
+        except CsvNumberError as exc:
+            raise OptivibError(f"{self.path} line {self.table.line[exc.row]}: column {name!r} is {exc.text!r}, "
+                               "expected a number") from None
 
     def _raw(self, name: str):
-        return self.cols[self.header.index(name)]
+        return self.table.text(name)
 
 
 class _ParquetColumns(_Columns):
