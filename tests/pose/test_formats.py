@@ -289,3 +289,21 @@ def test_pose_csv_errors_and_flags(tmp_path):
         read_pose_csv(f)
     with pytest.raises(OptivibError, match=r"format='g2o': expected one of"):
         read_trajectory(f, format="g2o")
+
+
+def test_pose_csv_quoted_cells_keep_fields_and_line_numbers(tmp_path):
+    # a quoted reason may hold a separator or a line end: one field, and the lines after it keep their numbers
+    f = tmp_path / "q.csv"
+    f.write_text('t_s,x_m,y_m,z_m,qx,qy,qz,qw,valid,reason\n'
+                 '0,0,0,0,0,0,0,1,1,ok\n'
+                 '0.1,,,,,,,,0,"lost, then\nfound"\n'
+                 '\n'
+                 '0.2,1,2,3,0,0,0,1,1,ok\n')
+    tr = read_pose_csv(f)
+    assert list(tr.reason) == ["ok", "lost, then\nfound", "ok"]
+    np.testing.assert_array_equal(tr.valid, [True, False, True])
+    np.testing.assert_array_equal(tr.meta["line"], [2, 4, 6])
+    np.testing.assert_allclose(tr.position_m[2], [1, 2, 3])
+    f.write_text(f.read_text().replace("0.2,1,2,3", "0.2,1,y,3"))
+    with pytest.raises(OptivibError, match=r"q\.csv: line 6, column 3 \(y_m\): expected a number, got 'y'"):
+        read_pose_csv(f)

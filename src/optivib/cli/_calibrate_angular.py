@@ -4,7 +4,6 @@ rotations (thin wrapper over :func:`optivib.calib.calibrate_angular`)."""
 from __future__ import annotations
 
 import contextlib
-import csv
 import math
 from pathlib import Path
 
@@ -23,11 +22,11 @@ def _confidence(ctx, param, value):
 def _header_units(path: Path) -> dict[str, str]:
     """Units carried by the angle column names (``hz_deg`` -> {"hz": "deg"}); empty if unreadable."""
     from ..calib._angular import ANGLE_UNITS
+    from ..io._csvfile import csv_records
 
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            header = next(csv.reader(f), [])
-    except (OSError, UnicodeDecodeError, csv.Error):
+        _, header = next(csv_records(path), (0, []))
+    except OptivibError:
         return {}  # the library reports it properly
     out = {}
     for h in header:

@@ -11,7 +11,6 @@ reported sigma describes the error (the standard deviation of ``error/sigma``,
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from dataclasses import dataclass
@@ -332,25 +331,22 @@ _NEEDED = ("frame", "t_s", "x_px", "y_px", "dx_px", "dy_px", "sigma_px", "valid"
 
 def _read_csv(path: Path, target: str | None) -> _Track:
     """The rows of one target of a ``targets.csv``-like file."""
+    from ..io._csvfile import CsvNumberError, read_csv_columns
+
     if not path.is_file():
         raise OptivibError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            reader = csv.reader(f)
-            header = [h.strip() for h in next(reader, [])]
-            rows = [r for r in reader if r and any(c.strip() for c in r)]
-    except OSError as exc:
-        raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise OptivibError(f"{path}: not a readable CSV file ({exc})") from None
+    tab = read_csv_columns(path)
+    header = tab.header
     missing = [c for c in _NEEDED if c not in header]
     if missing:
         raise OptivibError(f"{path}: no column {', '.join(missing)}; available: {', '.join(header) or 'none'}")
-    col = {name: i for i, name in enumerate(header)}
-    if any(len(r) != len(header) for r in rows):
-        raise OptivibError(f"{path}: a row has a different number of fields than the header")
-    if "target" in col:
-        names = list(dict.fromkeys(r[col["target"]] for r in rows))
+    has_mm = all(c in header for c in ("dx_mm", "dy_mm", "sigma_mm"))
+    numeric = [c for c in _NEEDED if c != "valid"] + (["dx_mm", "dy_mm", "sigma_mm"] if has_mm else [])
+    tab.parse(numeric)
+    rows = np.arange(len(tab))
+    if "target" in header:
+        names_per_row = np.asarray(tab.text("target"), dtype=object)
+        names = list(dict.fromkeys(names_per_row))
         if target is None:
             if len(names) > 1:
                 raise OptivibError(f"{path}: holds targets {', '.join(names)}; choose one (target=)")
@@ -359,25 +355,35 @@ def _read_csv(path: Path, target: str | None) -> _Track:
             if target not in names:
                 raise OptivibError(f"{path}: no target {target!r}; targets in the file: {', '.join(names)}")
             chosen = target
-        rows = [r for r in rows if r[col["target"]] == chosen]
+        rows = np.flatnonzero(names_per_row == chosen)
     else:
         chosen = target or "marker"
 
     def num(name):
         try:
-            return np.array([float(r[col[name]]) for r in rows], dtype=float)
-        except ValueError:
-            raise OptivibError(f"{path}: column {name!r} holds a value that is not a number") from None
+            v = tab.floats(name)[rows]
+        except CsvNumberError:
+            v = None
+        if v is not None and not np.isnan(v).any():
+            return v
+        out = np.empty(rows.size)  # the precise way, on this target's rows: an empty cell is not a number
+        for j, i in enumerate(rows):
+            try:
+                out[j] = float(tab.cell(name, i))
+            except ValueError:
+                raise OptivibError(f"{path} line {tab.line[i]}: column {name!r} is {tab.cell(name, i)!r}, "
+                                   "expected a number") from None
+        return out
 
     frame = num("frame")
     if not np.all(np.isfinite(frame) & (frame == np.round(frame))):
         raise OptivibError(f"{path}: column 'frame' must hold integers")
-    valid_text = [r[col["valid"]].strip().lower() for r in rows]
+    valid_cells = tab.text("valid")
+    valid_text = [valid_cells[i].strip().lower() for i in rows]
     bad = sorted(set(valid_text) - {"0", "1", "true", "false"})
     if bad:
         raise OptivibError(f"{path}: column 'valid' is {bad[0]!r}; expected 1 or 0")
     valid = np.array([v in ("1", "true") for v in valid_text], dtype=bool)
-    has_mm = all(c in col for c in ("dx_mm", "dy_mm", "sigma_mm"))
     return _Track(chosen, frame.astype(np.int64), num("t_s"), np.c_[num("x_px"), num("y_px")],
                   np.c_[num("dx_px"), num("dy_px")], num("sigma_px"), valid,
                   np.c_[num("dx_mm"), num("dy_mm")] if has_mm else None, num("sigma_mm") if has_mm else None)

@@ -17,14 +17,14 @@ import csv
 import io
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["CsvColumns", "CsvNumberError", "read_csv_columns", "read_csv_rows"]
+__all__ = ["CsvColumns", "CsvNumberError", "csv_records", "read_csv_columns", "read_csv_rows", "write_csv_table"]
 
 #: a row of nothing but separators and blanks, between two line ends (the precise reader skips it)
 _BLANK_ROW = re.compile(r"\n(?:[^\S\n]|,)*\n")
@@ -38,9 +38,50 @@ def _check_path(path: Path, what: str) -> None:
         raise OptivibError(f"{path}: is a folder, expected a {kind}CSV file")
 
 
+def csv_records(path: str | os.PathLike, text: str | None = None, *, comment: str | None = None
+                ) -> Iterator[tuple[int, list[str]]]:
+    """``(file line, fields)`` of the rows of a CSV file that are not blank (nor comments).
+
+    The one place a CSV file is split by the standard library: quoted fields may hold
+    separators, quotes and line ends; the line is the file line the row ends on
+    (``csv.reader.line_num``: a row without quoted line ends is on one line).
+
+    Parameters
+    ----------
+    path : path
+        The file, read as UTF-8 (a byte-order mark is skipped) unless ``text`` is given;
+        named in the messages.
+    text : str, optional
+        The file's text, when the caller has read it.
+    comment : str, optional
+        A row whose first field starts with this (after blanks) is skipped, like a blank row.
+
+    Raises
+    ------
+    OptivibError
+        One line naming the file: unreadable, not UTF-8 text, not CSV.
+    """
+    path = Path(path)
+    try:
+        with (io.StringIO(text, newline="") if text is not None
+              else open(path, newline="", encoding="utf-8-sig")) as f:
+            reader = csv.reader(f)
+            for r in reader:
+                if not r or all(not c.strip() for c in r) \
+                        or (comment is not None and r[0].lstrip().startswith(comment)):
+                    continue
+                yield reader.line_num, r
+    except OSError as exc:
+        raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
+
+
 def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bool = False
                   ) -> tuple[list[str], list[tuple[int, list[str]]]]:
     """Header (names stripped) and ``(file line, fields)`` of the non-blank rows of a CSV text file.
+
+    Blank rows (:func:`csv_records`) are skipped, before the header too.
 
     Parameters
     ----------
@@ -59,27 +100,19 @@ def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bo
     """
     path = Path(path)
     _check_path(path, what)
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None:
-                raise OptivibError(f"{path}: empty file, expected a CSV header row")
-            header = [h.strip() for h in header]
-            width = len(header)
-            rows = []
-            for r in reader:
-                if not r or all(not c.strip() for c in r):
-                    continue
-                if len(r) < width and pad_short_rows:
-                    r = r + [""] * (width - len(r))
-                if len(r) != width:
-                    raise OptivibError(f"{path} line {reader.line_num}: {len(r)} fields, the header has {width}")
-                rows.append((reader.line_num, r))
-    except OSError as exc:
-        raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
+    records = csv_records(path)
+    first = next(records, None)
+    if first is None:
+        raise OptivibError(f"{path}: empty file, expected a CSV header row")
+    header = [h.strip() for h in first[1]]
+    width = len(header)
+    rows = []
+    for line, r in records:
+        if len(r) < width and pad_short_rows:
+            r = r + [""] * (width - len(r))
+        if len(r) != width:
+            raise OptivibError(f"{path} line {line}: {len(r)} fields, the header has {width}")
+        rows.append((line, r))
     return header, rows
 
 
@@ -254,7 +287,7 @@ def _fast_split(path: Path) -> tuple[list[str], int, str] | None:
     """``(header, number of data rows, text)`` of a plain CSV file, or None (leave it to the precise reader).
 
     Plain: UTF-8, no quote character, no NUL byte, no carriage return but in CRLF line
-    ends, no blank row, every row as wide as the header.
+    ends, no blank row (nor a blank first line), every row as wide as the header.
     """
     try:
         data = path.read_bytes()

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
+from ..io._csvfile import csv_records
 from ._trajectory import Trajectory
 
 __all__ = ["read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
@@ -275,10 +276,6 @@ def write_kitti(path, traj: Trajectory, times_path, *, invalid: str = "skip") ->
 _MOTIVE_UNITS = {"millimeters": 1e-3, "centimeters": 1e-2, "meters": 1.0}
 
 
-def _csv_rows(text: str):
-    return list(csv.reader(text.splitlines()))
-
-
 def read_motive_csv(path, *, body: str | None = None, name: str | None = None, frame: str = "motive",
                     length_unit: str | None = None) -> Trajectory:
     """Read one rigid body from an OptiTrack Motive CSV export.
@@ -324,13 +321,14 @@ def read_motive_csv(path, *, body: str | None = None, name: str | None = None, f
         Missing header rows, unknown body, unknown length unit, a non-numeric cell (naming line and
         column), a short data row, times not strictly increasing, no data rows.
     """
-    text = _read_text(path)
-    rows = _csv_rows(text)
-    if not rows or not any(c.strip() for r in rows for c in r):
+    records = list(csv_records(path, _read_text(path)))
+    if not records:
         raise OptivibError(f"{path}: empty file; expected an OptiTrack Motive CSV export")
+    lines = [n for n, _ in records]
+    rows = [r for _, r in records]
     meta_row = rows[0]
-    if not meta_row or meta_row[0].strip() != "Format Version":
-        raise OptivibError(f"{path}: line 1: expected Motive metadata starting 'Format Version,...'")
+    if meta_row[0].strip() != "Format Version":
+        raise OptivibError(f"{path}: line {lines[0]}: expected Motive metadata starting 'Format Version,...'")
     md = {meta_row[i].strip(): (meta_row[i + 1].strip() if i + 1 < len(meta_row) else "")
           for i in range(0, len(meta_row) - 1, 2) if meta_row[i].strip()}
 
@@ -355,21 +353,21 @@ def read_motive_csv(path, *, body: str | None = None, name: str | None = None, f
         if cell(r_type, c) == "Rigid Body" and cell(r_name, c) and cell(r_name, c) not in bodies:
             bodies.append(cell(r_name, c))
     if not bodies:
-        raise OptivibError(f"{path}: line {i_type + 1}: expected at least one 'Rigid Body' column")
+        raise OptivibError(f"{path}: line {lines[i_type]}: expected at least one 'Rigid Body' column")
     if body is None:
         body = bodies[0]
     elif body not in bodies:
         raise OptivibError(f"{path}: no rigid body named {body!r}; expected one of {', '.join(bodies)}")
     rt = md.get("Rotation Type", "Quaternion")
     if rt.lower() != "quaternion":
-        raise OptivibError(f"{path}: line 1: Rotation Type {rt!r}; expected 'Quaternion' (re-export from Motive "
+        raise OptivibError(f"{path}: line {lines[0]}: Rotation Type {rt!r}; expected 'Quaternion' (re-export from Motive "
                            f"with quaternion rotations)")
     unit = length_unit if length_unit is not None else md.get("Length Units")
     if unit is None:
-        raise OptivibError(f"{path}: line 1: no 'Length Units' in the metadata; expected Millimeters or Meters "
+        raise OptivibError(f"{path}: line {lines[0]}: no 'Length Units' in the metadata; expected Millimeters or Meters "
                            f"(pass length_unit=)")
     if unit.lower() not in _MOTIVE_UNITS:
-        raise OptivibError(f"{path}: line 1: Length Units {unit!r}; expected Millimeters, Centimeters or Meters")
+        raise OptivibError(f"{path}: line {lines[0]}: Length Units {unit!r}; expected Millimeters, Centimeters or Meters")
     scale = _MOTIVE_UNITS[unit.lower()]
 
     cols = {}
@@ -382,17 +380,13 @@ def read_motive_csv(path, *, body: str | None = None, name: str | None = None, f
     missing = [f"{k} {a}" for k, a in need if (k, a) not in cols]
     if missing:
         raise OptivibError(f"{path}: rigid body {body!r}: expected columns {', '.join(missing)} "
-                           f"(lines {i_hdr}-{i_hdr + 1})")
+                           f"(lines {lines[i_hdr - 1]}-{lines[i_hdr]})")
     cq = [cols[("Rotation", a)] for a in "XYZW"]
     cp = [cols[("Position", a)] for a in "XYZ"]
     cmax = max(cq + cp)
 
-    t, P, Q, ok, lines = [], [], [], [], []
-    for i in range(i_hdr + 1, len(rows)):
-        r = rows[i]
-        if not any(c.strip() for c in r):
-            continue
-        line = i + 1
+    t, P, Q, ok, data_lines = [], [], [], [], []
+    for line, r in records[i_hdr + 1:]:
         if len(r) <= cmax:
             raise OptivibError(f"{path}: line {line}: expected at least {cmax + 1} fields, got {len(r)}")
         t.append(_num(r[1], path, line, 2, "Time (Seconds)"))
@@ -407,11 +401,11 @@ def read_motive_csv(path, *, body: str | None = None, name: str | None = None, f
             Q.append(num[:4])
             P.append([x * scale for x in num[4:]])
             ok.append(True)
-        lines.append(line)
+        data_lines.append(line)
     if not t:
         raise OptivibError(f"{path}: no data rows after the 'Frame,Time (Seconds),...' header")
     ok = np.array(ok, bool)
-    return _build(path, "motive", t, P, Q, lines, valid=ok, reasons=np.where(ok, "ok", "dropout"),
+    return _build(path, "motive", t, P, Q, data_lines, valid=ok, reasons=np.where(ok, "ok", "dropout"),
                   name=body if name is None else name, frame=frame,
                   meta={"body": body, "bodies": bodies, "length_unit": unit, "motive": md})
 
@@ -503,9 +497,7 @@ def read_pose_csv(path, *, euler: str | None = None, name: str | None = None, fr
     """
     from scipy.spatial.transform import Rotation
 
-    text = _read_text(path)
-    rows = [(i, r) for i, r in enumerate(_csv_rows(text), 1)
-            if any(c.strip() for c in r) and not (r and r[0].lstrip().startswith("#"))]
+    rows = list(csv_records(path, _read_text(path), comment="#"))
     if not rows:
         raise OptivibError(f"{path}: empty file; expected a header row t_s,x_m,y_m,z_m,qx,qy,qz,qw")
     hline, header = rows[0]

@@ -20,7 +20,6 @@ line was lost and the file holds the rows up to there).
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import threading
@@ -34,6 +33,7 @@ import numpy as np
 
 from .._errors import OptivibError
 from ..io import atomic_write
+from ..io._csvfile import csv_records
 from ._simulator import ARCSEC_RAD
 from ._station import StationCommError
 
@@ -528,18 +528,12 @@ def load_station_log(path) -> StationLog:
         raise OptivibError(f"{p}: not a text file (expected a station.csv)") from None
     except OSError as exc:
         raise OptivibError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    reader = csv.reader(io.StringIO(text))
-    header = None
-    rows: list[tuple[int, list[str]]] = []
-    for fields in reader:
-        if not fields or all(not x.strip() for x in fields) or fields[0].lstrip().startswith("#"):
-            continue
-        if header is None:
-            header = [h.strip() for h in fields]
-            continue
-        rows.append((reader.line_num, fields))
-    if header is None:
+    records = csv_records(p, text, comment="#")
+    first = next(records, None)
+    if first is None:
         raise OptivibError(f"{p}: empty file (expected a header {','.join(STATION_COLUMNS)})")
+    header = [h.strip() for h in first[1]]
+    rows = list(records)
     missing = [c for c in _REQUIRED if c not in header]
     if missing:
         raise OptivibError(f"{p}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
