@@ -124,3 +124,43 @@ def test_gma_trajectory_keeps_validity():
     np.testing.assert_allclose(out.position_m[v], gma(p[v], 0.05), atol=1e-15)
     np.testing.assert_allclose(np.abs(np.sum(out.quat_xyzw[v] * gma_rotation(q[v], 0.05), axis=1)), 1.0,
                                atol=1e-12)
+
+
+def _gma_rotation_reference(q, alpha, valid):
+    """The textbook recursion with a scipy Rotation per sample: R_j = R_{j-1} exp(alpha log(R_{j-1}^T R_j))."""
+    q = np.asarray(q, float)
+    ok = np.asarray(valid, bool) & np.all(np.isfinite(q), axis=1)
+    out = np.full(q.shape, np.nan)
+    iv = np.flatnonzero(ok)
+    S = Rotation.from_quat(q[iv[0]])
+    qs = [S.as_quat()]
+    for j in iv[1:]:
+        S = S * Rotation.from_rotvec(alpha * (S.inv() * Rotation.from_quat(q[j])).as_rotvec())
+        qj = S.as_quat()
+        qs.append(-qj if np.dot(qj, qs[-1]) < 0 else qj)
+    last = -1
+    for i in range(q.shape[0]):
+        if ok[i]:
+            last += 1
+        if last >= 0:
+            out[i] = qs[last]
+    return out
+
+
+@pytest.mark.parametrize("alpha", [GMA_ALPHA, 0.3, 1.0])
+def test_rotation_gma_equals_the_rotation_object_recursion(alpha):
+    # random walk with large steps (up to ~170 deg), unnormalised input of random sign, dropouts and NaN
+    rng = np.random.default_rng(7)
+    n = 600
+    steps = Rotation.from_rotvec(rng.normal(scale=0.9, size=(n, 3)))
+    R = [Rotation.identity()]
+    for s in steps[1:]:
+        R.append(R[-1] * s)
+    q = np.array([r.as_quat() for r in R]) * rng.uniform(0.5, 2.0, (n, 1)) * rng.choice([-1, 1], (n, 1))
+    valid = rng.random(n) > 0.2
+    valid[:3] = False
+    q[rng.integers(0, n, 10)] = np.nan
+    got = gma_rotation(q, alpha, valid=valid)
+    ref = _gma_rotation_reference(q, alpha, valid)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)

@@ -27,6 +27,7 @@ has no wrap-around jump at ±180° and no gimbal-lock artefacts.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -116,8 +117,9 @@ def gma_rotation(rotations, alpha: float = GMA_ALPHA, valid=None):
     ``R_0 = R^in_0``,  ``R_j = R_{j-1} exp(alpha log(R_{j-1}^T R^in_j))``: each new sample pulls the state the
     fraction ``alpha`` of the geodesic towards it (slerp by ``alpha``) — Eq. 5 done on the rotation group,
     never component-wise on Euler angles (which jumps at ±180° yaw).  Same first-order low-pass and lag
-    ``(1 - alpha)/alpha`` samples as :func:`gma` (exactly so about a fixed axis).  Rotation maths by
-    :class:`scipy.spatial.transform.Rotation`.
+    ``(1 - alpha)/alpha`` samples as :func:`gma` (exactly so about a fixed axis).  Computed on unit
+    quaternions (the same result as composing :class:`scipy.spatial.transform.Rotation` objects, to
+    rounding).
 
     Parameters
     ----------
@@ -151,18 +153,49 @@ def gma_rotation(rotations, alpha: float = GMA_ALPHA, valid=None):
     iv = np.flatnonzero(ok)
     if not iv.size:
         return out
-    Rin = Rotation.from_quat(q[iv])
-    qs = np.empty((iv.size, 4))
-    S = Rin[0]
-    qs[0] = S.as_quat()
-    for j in range(1, iv.size):
-        step = (S.inv() * Rin[j]).as_rotvec()           # log(R_{j-1}^T R_j), shortest geodesic
-        S = S * Rotation.from_rotvec(a * step)          # exp(alpha * log(...))
-        qj = S.as_quat()
-        qs[j] = -qj if np.dot(qj, qs[j - 1]) < 0 else qj  # same rotation, continuous sign
+    qv = q[iv] / norm[iv, None]
     h = _hold(iv, n)
-    out[h >= 0] = qs[h[h >= 0]]
+    out[h >= 0] = _slerp_recursion(qv, a)[h[h >= 0]]
     return out
+
+
+def _slerp_recursion(q: np.ndarray, a: float) -> np.ndarray:
+    """``S_0 = q_0``, ``S_j = S_{j-1} (S_{j-1}^* q_j)^alpha`` on unit quaternions (m, 4), scalar-last.
+
+    The power takes the shorter of the two quaternions of the step (angle <= pi); the
+    outputs are sign-continuous.  A recursion, so a loop over the samples, on Python
+    floats (a ``Rotation`` per sample costs ten times as much).
+    """
+    rows = q.tolist()
+    sx, sy, sz, sw = rows[0]
+    res = [rows[0]]
+    px, py, pz, pw = rows[0]
+    sqrt, atan2, sin, cos = math.sqrt, math.atan2, math.sin, math.cos
+    for x, y, z, w in rows[1:]:
+        # step d = S^* q
+        dw = sw * w + sx * x + sy * y + sz * z
+        dx = sw * x - w * sx - (sy * z - sz * y)
+        dy = sw * y - w * sy - (sz * x - sx * z)
+        dz = sw * z - w * sz - (sx * y - sy * x)
+        if dw < 0.0:  # the same rotation the short way round
+            dx, dy, dz, dw = -dx, -dy, -dz, -dw
+        vn = sqrt(dx * dx + dy * dy + dz * dz)
+        half = a * atan2(vn, dw)  # alpha times half the step angle
+        f = sin(half) / vn if vn > 0.0 else 0.0
+        ex, ey, ez, ew = f * dx, f * dy, f * dz, cos(half)
+        # S <- S e, renormalised
+        nx = sw * ex + ew * sx + (sy * ez - sz * ey)
+        ny = sw * ey + ew * sy + (sz * ex - sx * ez)
+        nz = sw * ez + ew * sz + (sx * ey - sy * ex)
+        nw = sw * ew - (sx * ex + sy * ey + sz * ez)
+        r = 1.0 / sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+        sx, sy, sz, sw = nx * r, ny * r, nz * r, nw * r
+        if sx * px + sy * py + sz * pz + sw * pw < 0.0:  # continuous sign of the output
+            px, py, pz, pw = -sx, -sy, -sz, -sw
+        else:
+            px, py, pz, pw = sx, sy, sz, sw
+        res.append((px, py, pz, pw))
+    return np.array(res)
 
 
 def gma_trajectory(traj: Trajectory, alpha: float = GMA_ALPHA) -> Trajectory:
