@@ -49,8 +49,11 @@ def test_recommendation_is_the_smallest_sufficient_target():
     # averaging: a far smaller target suffices, but never below the detectable size
     q = recommend_diameter(goal, 31.417, 1.963, averaged=True)
     assert q.diameter_px >= MIN_DIAMETER_PX * 0.999 and q.target_diameter_mm <= p.target_diameter_mm
-    # turbulence sets a floor no target removes
-    assert recommend_diameter(0.01, 31.417, 1.963, turbulence_arcsec=0.3) is None
+    # turbulence sets a floor no target removes: 0.3" is 0.046 mm at 31.4 m, above the goal for any size.
+    # The search stops at 300 mm (a 1000 px disc, 0.6 GB to render; the default 1000 mm is 3300 px and
+    # 5 GB); without turbulence the same search reaches the goal, so the None is the floor's
+    assert recommend_diameter(0.01, 31.417, 1.963, turbulence_arcsec=0.3, max_diameter_mm=300.0) is None
+    assert recommend_diameter(0.01, 31.417, 1.963, max_diameter_mm=300.0) is not None
 
 
 def test_plan_cli(tmp_path, capsys):
