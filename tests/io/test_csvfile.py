@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from optivib._errors import OptivibError
-from optivib.io._csvfile import CsvNumberError, read_csv_columns, read_csv_rows, write_csv_table
+from optivib.io._csvfile import read_csv_columns, read_csv_rows, write_csv_table
 
 PLAIN = "t_s,ax,reason\n0.0,1.5,ok\n0.002,-2.25e-3,edge\n0.004,nan,ok\n"
 
@@ -46,12 +46,10 @@ def test_columns_are_the_rows_of_the_precise_reader(tmp_path, case):
     tab.parse(["t_s", "ax"])
     assert np.array_equal(tab.floats("t_s"), [float(r[0]) for _, r in rows])
     cells = [r[1].strip() for _, r in rows]
-    if "abc" in cells:
-        with pytest.raises(CsvNumberError) as exc:
-            tab.floats("ax")
-        assert (exc.value.column, exc.value.row, exc.value.text) == ("ax", 0, "abc")
-    else:
-        assert np.array_equal(tab.floats("ax"), [float(c) if c else np.nan for c in cells], equal_nan=True)
+    numbers = [float(c) if c and c != "abc" else np.nan for c in cells]
+    assert np.array_equal(tab.floats("ax"), numbers, equal_nan=True)
+    assert list(tab.blank("ax")) == [c == "" for c in cells]
+    assert list(tab.bad("ax")) == [i for i, c in enumerate(cells) if c == "abc"]
 
 
 def test_fast_path_numbers_equal_python_float(tmp_path):
@@ -87,10 +85,23 @@ def test_missing_file_and_folder(tmp_path):
         read_csv_columns(tmp_path)
 
 
-def test_short_rows_padded_like_the_precise_reader(tmp_path):
+def test_ragged_rows_padded_or_kept(tmp_path):
     p = _write(tmp_path, "a,b,c\n1,2\n3,4,5\n")
-    tab = read_csv_columns(p, pad_short_rows=True)
+    tab = read_csv_columns(p, ragged="pad")
     assert tab.text("c") == ["", "5"] and list(tab.line) == [2, 3]
+    with pytest.raises(OptivibError, match=r"line 2: 4 fields, the header has 3"):
+        read_csv_columns(_write(tmp_path, "a,b,c\n1,2,3,4\n"), ragged="pad")
+    tab = read_csv_columns(_write(tmp_path, "# note\na,b,c\n1,2,3,4\n\n5\n"), ragged="fit", comment="#")
+    assert not tab.fast and tab.header_line == 2 and list(tab.line) == [3, 5]
+    assert list(tab.n_fields) == [4, 1] and tab.text("c") == ["3", ""]
+
+
+def test_text_given_and_comment_rows(tmp_path):
+    text = "t_s,x\n0,1\n0.5,2\n"
+    tab = read_csv_columns(tmp_path / "not-read.csv", text=text, comment="#")
+    assert tab.fast and list(tab.floats("x")) == [1.0, 2.0] and tab.header_line == 1
+    tab = read_csv_columns(tmp_path / "not-read.csv", text="#c\n" + text, comment="#")
+    assert not tab.fast and tab.header_line == 2 and list(tab.line) == [3, 4]
 
 
 def test_write_csv_table_is_what_csv_writer_writes():

@@ -307,3 +307,22 @@ def test_pose_csv_quoted_cells_keep_fields_and_line_numbers(tmp_path):
     f.write_text(f.read_text().replace("0.2,1,2,3", "0.2,1,y,3"))
     with pytest.raises(OptivibError, match=r"q\.csv: line 6, column 3 \(y_m\): expected a number, got 'y'"):
         read_pose_csv(f)
+
+
+def test_pose_csv_first_bad_row_wins(tmp_path):
+    f = tmp_path / "o.csv"
+    head = "t_s,x_m,y_m,z_m,qx,qy,qz,qw,valid\n"
+    # a row with an empty pose cell is missing: its other pose cells are not read
+    f.write_text(head + "0,0,0,0,0,0,0,1,1\n0.1,x,,0,0,0,0,1,1\n0.2,0,0,0,0,0,0,1,0\n")
+    tr = read_pose_csv(f)
+    assert list(tr.reason) == ["ok", "missing", "invalid"]
+    # the error is the first bad row's, whatever the column
+    f.write_text(head + "0,0,0,0,0,0,0,1,1\n0.1,0,0,0,0,0,q,1,1\n0.2,0,0\nx,0,0,0,0,0,0,1,1\n")
+    with pytest.raises(OptivibError, match=r"o\.csv: line 3, column 7 \(qz\): expected a number, got 'q'"):
+        read_pose_csv(f)
+    f.write_text(head + "0,0,0,0,0,0,0,1,1\n0.1,0,0\n0.2,0,0,0,0,0,q,1,1\n")
+    with pytest.raises(OptivibError, match=r"o\.csv: line 3: expected 9 fields \(as the header\), got 3"):
+        read_pose_csv(f)
+    f.write_text(head + "0,0,0,0,0,0,0,1,1\n0.1,0,0,0,0,0,0,1,yes\n")
+    with pytest.raises(OptivibError, match=r"o\.csv: line 3, column 9 \(valid\): expected a number, got 'yes'"):
+        read_pose_csv(f)

@@ -368,7 +368,7 @@ def read_angular_table(table_or_path, *, angle_unit: str | None = "gon") -> Angu
     else:
         path = Path(os.fspath(table_or_path))
         src = str(path)
-        header, numbered = read_csv_rows(path, pad_short_rows=True)
+        header, numbered = read_csv_rows(path, ragged="pad")
         body = [r for _, r in numbered]
         line_nos = [n for n, _ in numbered]
         n_rows = len(body)

@@ -331,7 +331,7 @@ _NEEDED = ("frame", "t_s", "x_px", "y_px", "dx_px", "dy_px", "sigma_px", "valid"
 
 def _read_csv(path: Path, target: str | None) -> _Track:
     """The rows of one target of a ``targets.csv``-like file."""
-    from ..io._csvfile import CsvNumberError, read_csv_columns
+    from ..io._csvfile import read_csv_columns
 
     if not path.is_file():
         raise OptivibError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
@@ -360,20 +360,13 @@ def _read_csv(path: Path, target: str | None) -> _Track:
         chosen = target or "marker"
 
     def num(name):
-        try:
-            v = tab.floats(name)[rows]
-        except CsvNumberError:
-            v = None
-        if v is not None and not np.isnan(v).any():
-            return v
-        out = np.empty(rows.size)  # the precise way, on this target's rows: an empty cell is not a number
-        for j, i in enumerate(rows):
-            try:
-                out[j] = float(tab.cell(name, i))
-            except ValueError:
-                raise OptivibError(f"{path} line {tab.line[i]}: column {name!r} is {tab.cell(name, i)!r}, "
-                                   "expected a number") from None
-        return out
+        bad = rows[tab.blank(name)[rows]]  # an empty cell is not a number here
+        bad = np.union1d(bad, np.intersect1d(tab.bad(name), rows))
+        if bad.size:
+            i = int(bad[0])
+            raise OptivibError(f"{path} line {tab.line[i]}: column {name!r} is {tab.cell(name, i)!r}, "
+                               "expected a number")
+        return tab.floats(name)[rows]
 
     frame = num("frame")
     if not np.all(np.isfinite(frame) & (frame == np.round(frame))):

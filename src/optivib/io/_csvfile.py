@@ -24,7 +24,7 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["CsvColumns", "CsvNumberError", "csv_records", "read_csv_columns", "read_csv_rows", "write_csv_table"]
+__all__ = ["RAGGED", "CsvColumns", "csv_records", "read_csv_columns", "read_csv_rows", "write_csv_table"]
 
 #: a row of nothing but separators and blanks, between two line ends (the precise reader skips it)
 _BLANK_ROW = re.compile(r"\n(?:[^\S\n]|,)*\n")
@@ -77,20 +77,31 @@ def csv_records(path: str | os.PathLike, text: str | None = None, *, comment: st
         raise OptivibError(f"{path}: not a readable CSV text file ({exc})") from None
 
 
-def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bool = False
-                  ) -> tuple[list[str], list[tuple[int, list[str]]]]:
+#: what a reader does with a row of another width than the header
+RAGGED = ("error", "pad", "fit")
+
+
+def read_csv_rows(path: str | os.PathLike, *, what: str = "", text: str | None = None, comment: str | None = None,
+                  ragged: str = "error") -> tuple[list[str], list[tuple[int, list[str]]]]:
     """Header (names stripped) and ``(file line, fields)`` of the non-blank rows of a CSV text file.
 
-    Blank rows (:func:`csv_records`) are skipped, before the header too.
+    Blank rows (and comment rows, :func:`csv_records`) are skipped, before the header too.
 
     Parameters
     ----------
     path : path
     what : str, optional
         What the file is, for the messages (``"vision"`` gives "vision file not found").
-    pad_short_rows : bool, default False
-        Pad rows with fewer fields than the header with empty strings (spreadsheets
-        drop trailing empty cells); by default a row of another width is an error.
+    text : str, optional
+        The file's text, when the caller has read it (then ``path`` only names the file).
+    comment : str, optional
+        Skip rows whose first field starts with this (e.g. ``"#"``).
+    ragged : {"error", "pad", "fit"}, default "error"
+        A row of another width than the header: an error; ``"pad"``: short rows are
+        padded with empty strings (spreadsheets drop trailing empty cells), long rows
+        are an error; ``"fit"``: kept, for a caller that words its own message
+        (returned as read here; :func:`read_csv_columns` pads or cuts them to the
+        header's width and gives each row's width in :attr:`CsvColumns.n_fields`).
 
     Raises
     ------
@@ -98,9 +109,22 @@ def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bo
         One line naming the file (and the line): not found, a folder, empty, a row
         of the wrong width, not UTF-8 text or not CSV, unreadable.
     """
-    path = Path(path)
-    _check_path(path, what)
-    records = csv_records(path)
+    _check_ragged(ragged)
+    _, header, rows = _read_rows(Path(path), what, text, comment, ragged)
+    return header, rows
+
+
+def _check_ragged(ragged: str) -> None:
+    if ragged not in RAGGED:
+        raise ValueError(f"ragged={ragged!r}: expected one of {', '.join(RAGGED)}")
+
+
+def _read_rows(path: Path, what: str, text: str | None, comment: str | None, ragged: str
+               ) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    """:func:`read_csv_rows`, with the file line of the header first."""
+    if text is None:
+        _check_path(path, what)
+    records = csv_records(path, text, comment=comment)
     first = next(records, None)
     if first is None:
         raise OptivibError(f"{path}: empty file, expected a CSV header row")
@@ -108,30 +132,12 @@ def read_csv_rows(path: str | os.PathLike, *, what: str = "", pad_short_rows: bo
     width = len(header)
     rows = []
     for line, r in records:
-        if len(r) < width and pad_short_rows:
+        if len(r) < width and ragged == "pad":
             r = r + [""] * (width - len(r))
-        if len(r) != width:
+        if len(r) != width and ragged != "fit":
             raise OptivibError(f"{path} line {line}: {len(r)} fields, the header has {width}")
         rows.append((line, r))
-    return header, rows
-
-
-class CsvNumberError(ValueError):
-    """A cell of a column read as numbers holds something else; the caller words the message.
-
-    Attributes
-    ----------
-    column : str
-        Column name.
-    row : int
-        Index of the row (0 = first data row; ``CsvColumns.line[row]`` is its file line).
-    text : str
-        The cell as written.
-    """
-
-    def __init__(self, column: str, row: int, text: str):
-        super().__init__(f"column {column!r}, row {row}: {text!r} is not a number")
-        self.column, self.row, self.text = column, row, text
+    return first[0], header, rows
 
 
 class CsvColumns:
@@ -143,20 +149,24 @@ class CsvColumns:
         File read.
     header : list of str
         Column names, stripped.
+    header_line : int
+        File line of the header.
     line : (n,) ndarray of int
-        File line of each data row (header = line 1).
+        File line of each data row.
+    n_fields : (n,) ndarray of int
+        Number of fields of each data row (the header's width unless ``ragged="fit"``).
     fast : bool
         True when the file took the fast path (for benchmarks and tests).
     """
 
-    def __init__(self, path: Path, header: list[str], line: np.ndarray, *, text: str | None = None,
-                 rows: list[list[str]] | None = None):
-        self.path, self.header, self.line = path, header, line
+    def __init__(self, path: Path, header: list[str], header_line: int, line: np.ndarray, n_fields: np.ndarray,
+                 *, text: str | None = None, rows: list[list[str]] | None = None):
+        self.path, self.header, self.header_line, self.line, self.n_fields = path, header, header_line, line, n_fields
         self.fast = rows is None
         self._text = text          # fast path: the file's text (\n line ends), for numpy.loadtxt
-        self._rows = rows          # precise reader: the fields of every row
+        self._rows = rows          # precise reader: the fields of every row, as wide as the header
         self._lines: list[str] | None = None  # fast path: the data lines, split on demand
-        self._floats: dict[str, np.ndarray] = {}
+        self._floats: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._cells: dict[str, list[str]] = {}
 
     def __len__(self) -> int:
@@ -189,24 +199,22 @@ class CsvColumns:
         return self._lines
 
     def floats(self, name: str) -> np.ndarray:
-        """Column ``name`` as float64; empty (or blank) cells are NaN.
+        """Column ``name`` as float64: NaN where the cell is blank (:meth:`blank`) or not a number (:meth:`bad`)."""
+        return self._converted(name)[0]
 
-        Raises
-        ------
-        CsvNumberError
-            At the first cell that is neither empty nor a number.
-        """
-        self.parse([name])
-        if name not in self._floats:
-            self._floats[name] = _cells_to_floats(name, self.text(name))
-        return self._floats[name]
+    def blank(self, name: str) -> np.ndarray:
+        """(n,) bool: the cells of column ``name`` that are empty or blank."""
+        return self._converted(name)[1]
+
+    def bad(self, name: str) -> np.ndarray:
+        """Ascending indices of the rows whose cell in column ``name`` is neither blank nor a number."""
+        return self._converted(name)[2]
 
     def parse(self, names: Sequence[str]) -> None:
         """Convert columns ``names`` to numbers in one C pass, where the file took the fast path.
 
-        :meth:`floats` then returns them without parsing again.  A column with an empty
-        or non-numeric cell is left to :meth:`floats`, which converts it cell by cell
-        (and reports the bad cell).
+        :meth:`floats` then returns them without parsing again.  A column with a blank
+        or non-numeric cell is left to :meth:`floats`, which converts it cell by cell.
         """
         todo = [n for n in dict.fromkeys(names) if n not in self._floats]
         if not todo or self._text is None or not len(self):
@@ -215,48 +223,57 @@ class CsvColumns:
         try:
             block = np.loadtxt(io.StringIO(self._text), delimiter=",", skiprows=1, usecols=ks, comments=None,
                                dtype=np.float64, ndmin=2)
-        except ValueError:  # an empty or non-numeric cell in one of them: find which, column by column
+        except ValueError:  # a blank or non-numeric cell in one of them: find which, column by column
             if len(todo) > 1:
                 for n in todo:
                     self.parse([n])
             return
-        self._floats.update(zip(todo, np.array(block.T)))
+        clean = np.zeros(len(self), bool), np.empty(0, np.intp)
+        self._floats.update((n, (v, *clean)) for n, v in zip(todo, np.array(block.T)))
+
+    def _converted(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.parse([name])
+        if name not in self._floats:
+            self._floats[name] = _cells_to_floats(self.text(name))
+        return self._floats[name]
 
 
-def _cells_to_floats(name: str, cells: list[str]) -> np.ndarray:
-    """Text cells to float64 (empty -> NaN), the precise way."""
+def _cells_to_floats(cells: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(values, blank, bad rows)`` of text cells, the precise way (:func:`float` of the stripped cell)."""
+    n = len(cells)
     try:
-        return np.array(cells, dtype=np.float64)
+        return np.array(cells, dtype=np.float64), np.zeros(n, bool), np.empty(0, np.intp)
     except ValueError:
         pass
-    out = np.empty(len(cells))
+    out = np.full(n, np.nan)
+    blank = np.zeros(n, bool)
+    bad = []
     for i, text in enumerate(cells):
         s = text.strip()
         if s == "":
-            out[i] = np.nan
+            blank[i] = True
             continue
         try:
             out[i] = float(s)
         except ValueError:
-            raise CsvNumberError(name, i, text) from None
-    return out
+            bad.append(i)
+    return out, blank, np.array(bad, dtype=np.intp)
 
 
-def read_csv_columns(path: str | os.PathLike, *, what: str = "", pad_short_rows: bool = False) -> CsvColumns:
+def read_csv_columns(path: str | os.PathLike, *, what: str = "", text: str | None = None, comment: str | None = None,
+                     ragged: str = "error") -> CsvColumns:
     """The table of a CSV text file by column, numeric columns parsed in C where the file allows it.
 
     The same table as :func:`read_csv_rows` (same header, rows, line numbers and errors):
-    a file without quote characters, blank rows, rows of another width, lone carriage
-    returns or NUL bytes is split with :func:`numpy.loadtxt`; any other file is read by
-    :func:`read_csv_rows`.  Numbers are parsed when asked for
+    a file without quote characters, blank rows, comment rows, rows of another width,
+    lone carriage returns or NUL bytes is split with :func:`numpy.loadtxt`; any other
+    file is read by :func:`read_csv_rows`.  Numbers are parsed when asked for
     (:meth:`CsvColumns.floats`, :meth:`CsvColumns.parse`), only in the columns asked for.
 
     Parameters
     ----------
     path : path
-    what : str, optional
-        What the file is, for the messages.
-    pad_short_rows : bool, default False
+    what, text, comment, ragged
         As in :func:`read_csv_rows`.
 
     Returns
@@ -269,33 +286,42 @@ def read_csv_columns(path: str | os.PathLike, *, what: str = "", pad_short_rows:
         The messages of :func:`read_csv_rows`.
     """
     path = Path(path)
-    _check_path(path, what)
-    fast = _fast_split(path)
+    if text is None:
+        _check_path(path, what)
+    _check_ragged(ragged)
+    fast = _fast_split(path, text, comment)
     if fast is not None:
-        header, n, text = fast
-        return CsvColumns(path, header, np.arange(2, n + 2), text=text)
-    header, numbered = read_csv_rows(path, what=what, pad_short_rows=pad_short_rows)
-    return CsvColumns(path, header, np.array([n for n, _ in numbered], dtype=np.int64),
-                      rows=[r for _, r in numbered])
+        header, n, fast_text = fast
+        return CsvColumns(path, header, 1, np.arange(2, n + 2), np.full(n, len(header)), text=fast_text)
+    header_line, header, numbered = _read_rows(path, what, text, comment, ragged)
+    width = len(header)
+    n_fields = np.array([len(r) for _, r in numbered], dtype=np.intp)
+    rows = [r if len(r) == width else (r + [""] * width)[:width] for _, r in numbered]
+    return CsvColumns(path, header, header_line, np.array([n for n, _ in numbered], dtype=np.intp), n_fields,
+                      rows=rows)
 
 
 def _blank(line: str) -> bool:
     return not line.replace(",", "").strip()
 
 
-def _fast_split(path: Path) -> tuple[list[str], int, str] | None:
+def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list[str], int, str] | None:
     """``(header, number of data rows, text)`` of a plain CSV file, or None (leave it to the precise reader).
 
     Plain: UTF-8, no quote character, no NUL byte, no carriage return but in CRLF line
-    ends, no blank row (nor a blank first line), every row as wide as the header.
+    ends, no blank row (nor a blank first line), no ``comment`` character, every row as
+    wide as the header.
     """
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    if data.startswith(codecs.BOM_UTF8):
-        data = data[len(codecs.BOM_UTF8):]
-    if b'"' in data or b"\x00" in data:
+    if text is None:
+        try:
+            data = path.read_bytes()
+        except OSError:
+            return None
+        if data.startswith(codecs.BOM_UTF8):
+            data = data[len(codecs.BOM_UTF8):]
+    else:
+        data = text.encode("utf-8")
+    if b'"' in data or b"\x00" in data or (comment is not None and comment.encode() in data):
         return None
     if b"\r" in data:
         if data.count(b"\r") != data.count(b"\r\n"):

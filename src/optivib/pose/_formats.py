@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
-from ..io._csvfile import csv_records
+from ..io._csvfile import csv_records, read_csv_columns
 from ._trajectory import Trajectory
 
 __all__ = ["read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
@@ -497,10 +497,11 @@ def read_pose_csv(path, *, euler: str | None = None, name: str | None = None, fr
     """
     from scipy.spatial.transform import Rotation
 
-    rows = list(csv_records(path, _read_text(path), comment="#"))
-    if not rows:
+    text = _read_text(path)
+    if next(csv_records(path, text, comment="#"), None) is None:
         raise OptivibError(f"{path}: empty file; expected a header row t_s,x_m,y_m,z_m,qx,qy,qz,qw")
-    hline, header = rows[0]
+    tab = read_csv_columns(path, text=text, comment="#", ragged="fit")
+    hline, header = tab.header_line, tab.header
     cols = {c.strip().lower(): j for j, c in reversed(list(enumerate(header)))}
 
     def col(names, what):
@@ -528,39 +529,49 @@ def read_pose_csv(path, *, euler: str | None = None, name: str | None = None, fr
         _check_euler(euler)
         cr, rot = [cols[f"r{a}_{ang_unit}"] for a in "xyz"], ang_unit
     cv, creason, cwl = cols.get("valid"), cols.get("reason"), cols.get("within_limits")
-    names = [h.strip() for h in header]
+    names = header
     nf = len(header)
+    tab.parse([names[j] for j in [ct, *([cv] if cv is not None else []), *cp, *cr]])
+    n = len(tab)
 
-    t, P, R, ok, reasons, lines, wl = [], [], [], [], [], [], []
-    for line, r in rows[1:]:
-        if len(r) != nf:
-            raise OptivibError(f"{path}: line {line}: expected {nf} fields (as the header), got {len(r)}")
-        t.append(_num(r[ct], path, line, ct + 1, names[ct]))
-        v = True
-        why = "ok"
-        if cv is not None and r[cv].strip() != "":
-            flag = _num(r[cv], path, line, cv + 1, "valid")
-            v = flag != 0
-            if not v:
-                why = (r[creason].strip() if creason is not None else "") or "invalid"
-        cells = [r[c].strip() for c in cp + cr]
-        if any(c == "" for c in cells):
-            if v:
-                why = (r[creason].strip() if creason is not None and r[creason].strip() not in ("", "ok") else "") \
-                    or "missing"
-            v = False
-            num = [np.nan] * len(cells)
-        else:
-            num = [_num(c, path, line, j + 1, names[j]) for c, j in zip(cells, cp + cr)]
-        P.append([x * _POS_UNITS[pos_unit] for x in num[:3]])
-        R.append(num[3:])
-        ok.append(v)
-        reasons.append(why)
-        lines.append(line)
-        if cwl is not None:
-            wl.append(r[cwl].strip() not in ("0", "false", "False"))
-    ok = np.array(ok, bool)
-    R = np.array(R, float).reshape(len(ok), len(cr))
+    def is_bad(j):
+        m = np.zeros(n, bool)
+        m[tab.bad(names[j])] = True
+        return m
+
+    # a sample with an empty pose cell is missing (its other pose cells are not read)
+    empty = np.zeros(n, bool)
+    for j in cp + cr:
+        empty |= tab.blank(names[j])
+    # the first bad row, and in it the first bad cell in reading order: width, time, valid, pose cells
+    checks = [(tab.n_fields != nf, None), (tab.blank(names[ct]) | is_bad(ct), ct)]
+    if cv is not None:
+        checks.append((is_bad(cv), cv))
+    checks += [(is_bad(j) & ~empty, j) for j in cp + cr]
+    failed = np.column_stack([m for m, _ in checks])
+    if failed.any():
+        i = int(np.flatnonzero(failed.any(axis=1))[0])
+        j = checks[int(np.argmax(failed[i]))][1]
+        line = int(tab.line[i])
+        if j is None:
+            raise OptivibError(f"{path}: line {line}: expected {nf} fields (as the header), got {tab.n_fields[i]}")
+        _num(tab.cell(names[j], i), path, line, j + 1, "valid" if j == cv else names[j])
+
+    t = tab.floats(names[ct])
+    flagged = tab.floats(names[cv]) == 0 if cv is not None else np.zeros(n, bool)
+    given = np.array([c.strip() for c in tab.text(names[creason])], dtype=object) if creason is not None \
+        else np.full(n, "", dtype=object)
+    reasons = np.full(n, "ok", dtype=object)
+    reasons[flagged] = [g or "invalid" for g in given[flagged]]
+    missing = empty & ~flagged
+    reasons[missing] = [g if g not in ("", "ok") else "missing" for g in given[missing]]
+    ok = ~(flagged | empty)
+    P = np.column_stack([tab.floats(names[j]) for j in cp]) * _POS_UNITS[pos_unit]
+    R = np.column_stack([tab.floats(names[j]) for j in cr])
+    P[empty] = np.nan
+    R[empty] = np.nan
+    lines = tab.line
+    wl = [c.strip() not in ("0", "false", "False") for c in tab.text(names[cwl])] if cwl is not None else []
     if rot == "quat":
         Q = R
     else:

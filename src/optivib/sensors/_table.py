@@ -506,13 +506,12 @@ class _CsvColumns(_Columns):
         return self.table.cell(name, i).strip()
 
     def floats(self, name: str) -> np.ndarray:
-        from ..io._csvfile import CsvNumberError
-
-        try:
-            return self.table.floats(name)
-        except CsvNumberError as exc:
-            raise OptivibError(f"{self.path} line {self.table.line[exc.row]}: column {name!r} is {exc.text!r}, "
-                               "expected a number") from None
+        bad = self.table.bad(name)
+        if bad.size:
+            i = int(bad[0])
+            raise OptivibError(f"{self.path} line {self.table.line[i]}: column {name!r} is "
+                               f"{self.table.cell(name, i)!r}, expected a number")
+        return self.table.floats(name)
 
     def _raw(self, name: str):
         return self.table.text(name)
