@@ -57,3 +57,24 @@ def test_support_outside_is_refused(image):
     C = spline_coefficients(image)
     with pytest.raises(IndexError):
         sample_windows(C, np.array([0.5]), np.array([5.0]), (10, 10))
+
+
+@pytest.mark.parametrize("order", [3, 5, 7])
+def test_weights_equal_the_truncated_power_form(order):
+    """The polynomial evaluation equals the B-spline's definition, term by term."""
+    from math import comb, factorial
+
+    t = np.linspace(0, 0.999, 29)
+    lo = (order - 1) // 2
+    x = t[:, None] - np.arange(-lo, order + 1 - lo)
+    w = np.zeros(x.shape)
+    dw = np.zeros(x.shape)
+    for j in range(order + 2):
+        z = np.maximum(x + (order + 1) / 2.0 - j, 0.0)
+        w += (-1) ** j * comb(order + 1, j) * z ** order / factorial(order)
+        dw += (-1) ** j * comb(order + 1, j) * z ** (order - 1) / factorial(order - 1)
+    w_new, dw_new = bspline_weights(t, order)
+    # both forms cancel large terms: rounding ~ 1e-16 * (n+1)^n / n! ~ 3e-13 at order 7, a difference of
+    # method would be ~1e-3
+    np.testing.assert_allclose(w_new, w, atol=1e-12)
+    np.testing.assert_allclose(dw_new, dw, atol=1e-12)

@@ -33,9 +33,9 @@ import numpy as np
 
 from scipy import ndimage
 
-from ._spline import SUPPORT_HI, SUPPORT_LO, sample_windows
+from ._spline import SUPPORT_HI, SUPPORT_LO, blocks, sample_windows
 
-__all__ = ["WindowSet", "RegistrationResult", "register_windows"]
+__all__ = ["WindowSet", "RegistrationResult", "PhaseCache", "register_windows"]
 
 
 @dataclass(frozen=True)
@@ -94,15 +94,17 @@ def gaussian_kernel(sigma_px: float) -> np.ndarray:
 
 def _gather(frame: np.ndarray, x: np.ndarray, y: np.ndarray, shape: tuple[int, int], sigma: float = 0.0
             ) -> np.ndarray:
+    """The ``shape`` windows at top-left pixels ``(x, y)`` of ``frame``, float32, low-passed with ``sigma``
+    (the filter sees the frame around each window; outside the frame the border pixel is repeated)."""
     h, w = shape
     m = gaussian_radius(sigma)
     fh, fw = frame.shape
-    rows = np.clip(y[:, None] - m + np.arange(h + 2 * m)[None, :], 0, fh - 1)
-    cols = np.clip(x[:, None] - m + np.arange(w + 2 * m)[None, :], 0, fw - 1)
-    if x.size == 1 and rows[0, -1] - rows[0, 0] == rows.shape[1] - 1 and cols[0, -1] - cols[0, 0] == cols.shape[1] - 1:
-        # one window fully inside the frame: a slice, no fancy indexing
-        block = frame[rows[0, 0]:rows[0, -1] + 1, cols[0, 0]:cols[0, -1] + 1][None].astype(np.float32)
+    H, W = h + 2 * m, w + 2 * m
+    if x.min() - m >= 0 and y.min() - m >= 0 and x.max() + w + m <= fw and y.max() + h + m <= fh:
+        block = blocks(frame, (H, W))[y - m, x - m].astype(np.float32)
     else:
+        rows = np.clip(y[:, None] - m + np.arange(H)[None, :], 0, fh - 1)
+        cols = np.clip(x[:, None] - m + np.arange(W)[None, :], 0, fw - 1)
         block = frame[rows[:, :, None], cols[:, None, :]].astype(np.float32)
     if m == 0:
         return block
@@ -110,10 +112,94 @@ def _gather(frame: np.ndarray, x: np.ndarray, y: np.ndarray, shape: tuple[int, i
     return block[:, m:m + h, m:m + w]
 
 
+class PhaseCache:
+    """Steepest-descent images and inverse Hessian of a template's windows, per sub-pixel phase cell.
+
+    The template is sampled at ``x0 + u`` with ``|u| <= 0.5`` (the window's whole-pixel position
+    follows the frame), so every registration of a window against the same template needs the
+    Jacobian at one of few phases.  They are computed once per window and cell of ``1 / cells`` px
+    and reused in every later iteration and frame (the precomputed-Jacobian counterpart of the
+    inverse-compositional algorithm of Baker & Matthews 2004 for a translation, with the template
+    still interpolated so that the frame's noise stays white).  The Jacobian is taken at the cell's
+    centre, at most ``0.75 / cells`` px from the estimate (:meth:`cell`): the solution satisfies the
+    normal equations with template gradients within that distance of it (a chord iteration).
+
+    Gain-free, as ``J1 = [-dT/dx, -dT/dy, T, 1]`` and ``inv(J1 J1^T)``; the gain ``a`` enters as
+    ``J = diag(a, a, 1, 1) J1``.  With a prefilter, also the filtered-noise term ``(K J1)(K J1)^T``
+    of the covariance.
+
+    One cache belongs to one template (its spline coefficients): clear it when the template
+    changes, or :meth:`forget` the windows whose content changed.
+    """
+
+    def __init__(self, cells: int = 10, max_bytes: int = 256 << 20):
+        self.cells = int(cells)
+        self.max_bytes = int(max_bytes)
+        self._d: dict = {}
+        self._bytes = 0
+
+    def clear(self) -> None:
+        self._d.clear()
+        self._bytes = 0
+
+    def forget(self, x0: np.ndarray, y0: np.ndarray) -> None:
+        """Drop the entries of the windows with top-left template pixels ``(x0, y0)``."""
+        gone = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
+        for key in [k for k in self._d if (k[0], k[1]) in gone]:
+            self._bytes -= self._d.pop(key)[0].nbytes
+        if not self._d:
+            self._bytes = 0
+
+    def cell(self, u: np.ndarray, current: np.ndarray | None = None) -> np.ndarray:
+        """Phase cell of offsets ``u`` (px): the nearest, or ``current`` where ``u`` is within 0.75 cells
+        of its centre (the hysteresis keeps an estimate on a cell boundary from switching Jacobians at
+        every step)."""
+        near = np.rint(u * self.cells).astype(np.int64)
+        if current is None:
+            return near
+        return np.where(np.abs(u * self.cells - current) > 0.75, near, current)
+
+    def get(self, ws: WindowSet, cx: np.ndarray, cy: np.ndarray, prefilter_sigma_px: float = 0.0):
+        """``(J1 (n, 4, P), A1inv (n, 4, 4), B1 (n, 4, 4) or None)`` of the windows at phase cells ``(cx, cy)``
+        (:meth:`cell`): the template sampled at ``x0 + cx / cells``, ``y0 + cy / cells``."""
+        K = self.cells
+        keys = list(zip(ws.x0.tolist(), ws.y0.tolist(), cx.tolist(), cy.tolist()))
+        miss = [k for k in range(len(keys)) if keys[k] not in self._d]
+        if miss:
+            if self._bytes > self.max_bytes:
+                self.clear()
+            m = np.asarray(miss)
+            V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx[m] / K, ws.y0[m] + cy[m] / K, ws.shape)
+            h, w = ws.shape
+            J1 = np.stack([-Vx, -Vy, V, np.ones_like(V)], axis=1).reshape(m.size, 4, h * w)
+            A1 = (J1 @ J1.transpose(0, 2, 1)).astype(np.float64)
+            try:
+                A1inv = np.linalg.inv(A1)
+            except np.linalg.LinAlgError:
+                A1inv = np.linalg.pinv(A1)
+            for j, k in enumerate(miss):
+                self._d[keys[k]] = [J1[j], A1inv[j], None]
+                self._bytes += J1[j].nbytes
+        entries = [self._d[k] for k in keys]
+        J1 = np.stack([e[0] for e in entries])
+        A1inv = np.stack([e[1] for e in entries])
+        if prefilter_sigma_px <= 0:
+            return J1, A1inv, None
+        need = [j for j, e in enumerate(entries) if e[2] is None]
+        if need:
+            h, w = ws.shape
+            KJ = ndimage.gaussian_filter(J1[need].reshape(len(need), 4, h, w).astype(np.float64),
+                                         (0, 0, prefilter_sigma_px, prefilter_sigma_px), mode="constant",
+                                         truncate=3.0).reshape(len(need), 4, h * w)
+            B1 = KJ @ KJ.transpose(0, 2, 1)
+            for i, j in enumerate(need):
+                entries[j][2] = B1[i]
+        return J1, A1inv, np.stack([e[2] for e in entries])
+
+
 def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, gain0=None, offset0=None,
                      max_iter: int = 12, tol_px: float = 2e-4, prefilter_sigma_px: float = 0.0,
-                     relinearise_px: float = 0.05, cov_cache: dict | None = None, prefiltered: bool = False
-                     ) -> RegistrationResult:
+                     cache: PhaseCache | None = None, prefiltered: bool = False) -> RegistrationResult:
     """Register each template window to ``frame`` by Gauss-Newton, starting from ``p0_xy_px``.
 
     Parameters
@@ -128,35 +214,36 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
     tol_px : float
         Convergence: the last translation step was below this, px.  Near the
         optimum the remaining error is of the order of the step squared.
-    relinearise_px : float
-        The Jacobian (template gradients) is re-evaluated only when the
-        estimate has moved more than this since it was last evaluated, the
-        window moved by whole pixels, or the gain changed by more than 2 %; in between, steps reuse it (a chord /
-        inexact Newton iteration), so the solution satisfies the normal
-        equations with template gradients taken within this distance of it.
-    prefiltered : bool
-        ``frame`` has already been low-passed with ``prefilter_sigma_px``
-        (e.g. once for several window sets); the windows are then only
-        gathered, and ``prefilter_sigma_px`` is used for the covariance.
-    cov_cache : dict, optional
-        A dict the caller keeps per window set: the filtered-noise term of
-        the covariance (which needs the Jacobian filtered once more) depends
-        only on a window's sub-pixel phase and is reused within phase cells
-        of 0.1 x 0.1 px (at most 100 entries per window).
     prefilter_sigma_px : float
         Gaussian low-pass applied to the frame windows (the template must
         have been filtered with the same sigma before its spline was made).
         It suppresses the aliased content that no interpolant can shift
         correctly, at a small cost in efficiency; the covariance accounts for
         the filtered (correlated) noise.
+    cache : PhaseCache, optional
+        The template's Jacobians per sub-pixel phase cell, kept by the caller
+        for as long as the template does not change; a fresh one otherwise
+        (the Jacobians are then computed for this call only).
+    prefiltered : bool
+        ``frame`` has already been low-passed with ``prefilter_sigma_px``
+        (e.g. once for several window sets); the windows are then only
+        gathered, and ``prefilter_sigma_px`` is used for the covariance.
 
     Returns
     -------
     RegistrationResult
+
+    Notes
+    -----
+    Each iteration samples the template's spline at the current estimate
+    (the exact model) and takes the Jacobian from ``cache`` (see
+    :class:`PhaseCache`): no derivative images and no Hessian are computed
+    per frame once a window's phase cells have been visited.
     """
     n = ws.n
     h, w = ws.shape
     P = h * w
+    cache = PhaseCache() if cache is None else cache
     p = np.broadcast_to(np.asarray(p0_xy_px, dtype=np.float64), (n, 2)).copy()
     a = np.ones(n) if gain0 is None else np.broadcast_to(np.asarray(gain0, float), (n,)).copy()
     b = np.zeros(n) if offset0 is None else np.broadcast_to(np.asarray(offset0, float), (n,)).copy()
@@ -171,9 +258,11 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
     cur_int = None
     I = None
     it = 0
-    A = Ainv = J = p_lin = a_lin = frac_lin = None
-    r = np.zeros((n, h, w))
-    model = np.zeros((n, h, w))
+    scale = np.ones((n, 4))
+    r = np.zeros((n, P), np.float32)
+    model = np.zeros((n, P), np.float32)
+    step = np.zeros((n, 4))
+    cx = cy = None  # phase cells of the Jacobians in use
     for it in range(1, max_iter + 1):
         nint = np.rint(p).astype(np.int64)
         ix = np.rint(fx0).astype(np.int64) + nint[:, 0]
@@ -183,9 +272,8 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
             ix = np.clip(ix, 0, max(fw - w, 0))
             iy = np.clip(iy, 0, max(fh - h, 0))
         key = (ix.tobytes(), iy.tobytes())
-        moved = key != cur_int
-        if moved:  # the window moved by whole pixels: new image samples, and the Jacobian must follow
-            I = _gather(frame, ix, iy, ws.shape, 0.0 if prefiltered else prefilter_sigma_px)
+        if key != cur_int:  # the window moved by whole pixels: new image samples
+            I = _gather(frame, ix, iy, ws.shape, 0.0 if prefiltered else prefilter_sigma_px).reshape(n, P)
             cur_int = key
         # template sample positions: window pixel (frame ix + j) minus p, in template pixel coordinates
         sx = ix - ws.origin_xy_px[0] - p[:, 0]
@@ -194,26 +282,14 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
         inside &= ~bad
         sx = np.clip(sx, lo_x, hi_x)
         sy = np.clip(sy, lo_y, hi_y)
-        relinearise = (moved or J is None or np.abs(p - p_lin).max() > relinearise_px
-                       or np.abs(a / a_lin - 1.0).max() > 0.02)  # the gain scales the Jacobian
-        if relinearise:
-            V, Vx, Vy = sample_windows(ws.C, sx, sy, ws.shape)
-            J = np.stack([-a[:, None, None].astype(V.dtype) * Vx, -a[:, None, None].astype(V.dtype) * Vy, V,
-                          np.ones_like(V)], axis=1).reshape(n, 4, P)
-            A = (J @ J.transpose(0, 2, 1)).astype(np.float64)
-            try:
-                Ainv = np.linalg.inv(A)
-            except np.linalg.LinAlgError:
-                Ainv = np.linalg.pinv(A)
-            p_lin = p.copy()
-            a_lin = a.copy()
-            frac_lin = np.stack([sx - np.floor(sx), sy - np.floor(sy)], axis=1)
-        else:
-            V = sample_windows(ws.C, sx, sy, ws.shape, derivatives=False)
-        model = a[:, None, None].astype(V.dtype) * V + b[:, None, None].astype(V.dtype)
+        cx, cy = cache.cell(sx - ws.x0, cx), cache.cell(sy - ws.y0, cy)
+        J1, A1inv, _ = cache.get(ws, cx, cy)
+        V = sample_windows(ws.C, sx, sy, ws.shape, derivatives=False).reshape(n, P)
+        model = a[:, None].astype(V.dtype) * V + b[:, None].astype(V.dtype)
         r = I - model
-        g = (J @ r.reshape(n, P, 1))[..., 0].astype(np.float64)
-        delta = (Ainv @ g[..., None])[..., 0]
+        g1 = (J1 @ r[:, :, None])[..., 0].astype(np.float64)
+        scale[:, :2] = a[:, None]
+        delta = (A1inv @ g1[..., None])[..., 0] / scale  # = inv(J J^T) J r with J = diag(a, a, 1, 1) J1
         step = np.where(converged[:, None], 0.0, delta)
         p += step[:, :2]
         a += step[:, 2]
@@ -223,50 +299,33 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
             break
     # the residual above was taken before the last step; when that step still changed the gain or offset
     # noticeably (a poor photometric start), take it again at the solution, as sigma and the checks need
-    level = np.abs(I).reshape(n, P).mean(axis=1) + 1.0
+    level = np.abs(I).mean(axis=1) + 1.0
     if np.any((np.abs(step[:, 2]) > 1e-3 * np.abs(a)) | (np.abs(step[:, 3]) > 1e-3 * level)):
         sx = ix - ws.origin_xy_px[0] - p[:, 0]
         sy = iy - ws.origin_xy_px[1] - p[:, 1]
-        V = sample_windows(ws.C, np.clip(sx, lo_x, hi_x), np.clip(sy, lo_y, hi_y), ws.shape, derivatives=False)
-        model = a[:, None, None].astype(V.dtype) * V + b[:, None, None].astype(V.dtype)
+        V = sample_windows(ws.C, np.clip(sx, lo_x, hi_x), np.clip(sy, lo_y, hi_y), ws.shape,
+                           derivatives=False).reshape(n, P)
+        model = a[:, None].astype(V.dtype) * V + b[:, None].astype(V.dtype)
         r = I - model
     dof = max(P - 4, 1)
-    rr = np.einsum("np,np->n", r.reshape(n, P), r.reshape(n, P), dtype=np.float64)
+    rr = np.einsum("np,np->n", r, r, dtype=np.float64)
+    a_cov = np.where(a != 0, a, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         if prefilter_sigma_px > 0:
             # residual r = K n - model error: white noise n of variance s^2 seen through the filter K.
             # E[r^T r] ~ s^2 * P * (sum k^2)^2 (separable kernel), and
-            # Cov(p) = s^2 A^-1 (K J)^T (K J) A^-1  (sandwich form for correlated residuals).
+            # Cov(p) = s^2 A^-1 (K J)^T (K J) A^-1  (sandwich form for correlated residuals), with
+            # A^-1 = D^-1 A1^-1 D^-1 and (K J)^T (K J) = D B1 D, D = diag(a, a, 1, 1)
             k = gaussian_kernel(prefilter_sigma_px)
             s2 = rr / (dof * float(np.sum(k * k)) ** 2)
-            # B = D B1 D with D = diag(a, a, 1, 1) and B1 from the gain-free Jacobian, which depends only
-            # on a window's sub-pixel phase: cached per window and phase cell of 0.1 px
-            c = cov_cache if cov_cache is not None else {}
-            if c.get("sigma") != prefilter_sigma_px or c.get("shape") != (n, h, w):
-                c.clear()
-                c.update(sigma=prefilter_sigma_px, shape=(n, h, w))
-            cells = np.minimum(np.floor(frac_lin * 10).astype(int), 9)
-            keys = [(k, int(cells[k, 0]), int(cells[k, 1])) for k in range(n)]
-            miss = [k for k in range(n) if keys[k] not in c]
-            if miss:
-                J1 = J.reshape(n, 4, h, w)[miss].astype(np.float64)
-                J1[:, :2] /= a_lin[miss, None, None, None]
-                KJ = ndimage.gaussian_filter(J1, (0, 0, prefilter_sigma_px, prefilter_sigma_px),
-                                             mode="constant", truncate=3.0).reshape(len(miss), 4, P)
-                B1m = KJ @ KJ.transpose(0, 2, 1)
-                for j, k in enumerate(miss):
-                    c[keys[k]] = B1m[j]
-            B1 = np.stack([c[key] for key in keys])
-            D = np.ones((n, 4))
-            D[:, :2] = a_lin[:, None]
-            B = B1 * D[:, :, None] * D[:, None, :]
-            cov = s2[:, None, None] * (Ainv @ B @ Ainv)[:, :2, :2]
+            _, A1inv, B1 = cache.get(ws, cx, cy, prefilter_sigma_px)
+            cov = s2[:, None, None] * (A1inv @ B1 @ A1inv)[:, :2, :2] / (a_cov ** 2)[:, None, None]
             s2 = rr / dof  # reported: residual of the filtered images
         else:
             s2 = rr / dof
-            cov = s2[:, None, None] * Ainv[:, :2, :2]
-        Ic = I.reshape(n, P) - I.reshape(n, P).mean(axis=1, keepdims=True)
-        Mc = model.reshape(n, P) - model.reshape(n, P).mean(axis=1, keepdims=True)
+            cov = s2[:, None, None] * A1inv[:, :2, :2] / (a_cov ** 2)[:, None, None]
+        Ic = I - I.mean(axis=1, keepdims=True)
+        Mc = model - model.mean(axis=1, keepdims=True)
         ncc = np.einsum("np,np->n", Ic, Mc) / np.sqrt(np.einsum("np,np->n", Ic, Ic) * np.einsum("np,np->n", Mc, Mc))
     return RegistrationResult(p_xy_px=p, cov_px2=cov, gain=a, offset=b, residual_sigma=np.sqrt(s2),
                               ncc=np.nan_to_num(ncc), converged=converged, inside=inside, n_iter=it)

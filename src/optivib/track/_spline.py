@@ -20,12 +20,14 @@ finite differences.
 
 from __future__ import annotations
 
+from fractions import Fraction
+from functools import lru_cache
 from math import comb, factorial
 
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["ORDER", "SUPPORT_LO", "SUPPORT_HI", "spline_coefficients", "bspline_weights", "sample_windows"]
+__all__ = ["ORDER", "SUPPORT_LO", "SUPPORT_HI", "spline_coefficients", "bspline_weights", "sample_windows", "blocks"]
 
 #: degree of the B-spline interpolant (odd)
 ORDER = 5
@@ -37,36 +39,61 @@ SUPPORT_HI = (ORDER + 1) // 2
 def spline_coefficients(image: np.ndarray, dtype=np.float32, order: int = ORDER) -> np.ndarray:
     """B-spline coefficients of ``image`` (computed in float64, mirror boundary).
 
-    Returned as float32 by default: sampling then runs at twice the speed,
-    and its rounding (about 1e-5 grey levels on 8-bit images) is far below
-    any image noise.
+    ``image`` is ``(h, w)``, or a stack ``(n, h, w)`` of patches that each get
+    their own spline (two filter passes for the whole stack).  Returned as
+    float32 by default: sampling then runs at twice the speed, and its
+    rounding (about 1e-5 grey levels on 8-bit images) is far below any image
+    noise.
     """
-    return ndimage.spline_filter(np.asarray(image, dtype=np.float64), order=order, mode="mirror").astype(dtype)
+    a = np.asarray(image, dtype=np.float64)
+    for axis in (a.ndim - 2, a.ndim - 1):
+        a = ndimage.spline_filter1d(a, order=order, axis=axis, mode="mirror")
+    return a.astype(dtype)
+
+
+@lru_cache(maxsize=None)
+def _weight_polynomials(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients ``M, dM`` with ``weights = [1, t, .., t^n] @ M`` (and ``dM`` for ``d/du``), exact.
+
+    On ``0 <= t < 1`` each tap's weight is one polynomial piece of the
+    truncated-power form of the centred B-spline,
+    ``beta_n(x) = 1/n! sum_j (-1)^j C(n+1, j) (x + (n+1)/2 - j)_+^n``,
+    expanded binomially in rational arithmetic.
+    """
+    n = int(order)
+    lo = (n - 1) // 2
+    half = Fraction(n + 1, 2)
+    M = [[Fraction(0)] * (n + 1) for _ in range(n + 1)]   # M[k][m]: coefficient of t^k in tap m
+    dM = [[Fraction(0)] * (n + 1) for _ in range(n + 1)]
+    for m in range(n + 1):
+        off = m - lo  # knot offset of tap m: x = t - off
+        for j in range(n + 2):
+            c0 = -off + half - j  # z = t + c0 on the interval, positive there iff c0 >= 0
+            if c0 < 0:
+                continue
+            c = Fraction((-1) ** j * comb(n + 1, j))
+            for k in range(n + 1):
+                M[k][m] += c * comb(n, k) * c0 ** (n - k) / factorial(n)
+            for k in range(n):
+                dM[k][m] += c * comb(n - 1, k) * c0 ** (n - 1 - k) / factorial(n - 1)
+    return np.array(M, dtype=np.float64), np.array(dM, dtype=np.float64)
 
 
 def bspline_weights(t: np.ndarray, order: int = ORDER) -> tuple[np.ndarray, np.ndarray]:
     """Weights of ``C[k - lo] .. C[k + hi]`` at ``u = k + t`` (``0 <= t < 1``), and of ``d/du``.
 
-    Uses the truncated-power form of the centred B-spline,
-    ``beta_n(x) = 1/n! sum_j (-1)^j C(n+1, j) (x + (n+1)/2 - j)_+^n``.
-    Returns two arrays of shape ``t.shape + (order + 1,)``.
+    The weights are polynomials in ``t`` (:func:`_weight_polynomials`),
+    evaluated as one small matrix product.  Returns two arrays of shape
+    ``t.shape + (order + 1,)``.
 
     >>> w, dw = bspline_weights(np.array([0.25]), 3)
     >>> round(float(w.sum()), 12), round(float(dw.sum()), 12)
     (1.0, 0.0)
     """
-    n = int(order)
-    lo = (n - 1) // 2
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    x = t - np.arange(-lo, n + 1 - lo, dtype=np.float64)  # distance of the sample from each knot
-    w = np.zeros(x.shape)
-    dw = np.zeros(x.shape)
-    for j in range(n + 2):
-        z = np.maximum(x + (n + 1) / 2.0 - j, 0.0)
-        c = (-1) ** j * comb(n + 1, j)
-        w += c * z ** n
-        dw += c * z ** (n - 1)
-    return w / factorial(n), dw / factorial(n - 1)
+    M, dM = _weight_polynomials(int(order))
+    t = np.asarray(t, dtype=np.float64)
+    powers = np.vander(t.ravel(), M.shape[0], increasing=True).reshape(t.shape + (M.shape[0],))
+    return powers @ M, powers @ dM
 
 
 def _pass(a: np.ndarray, wk: np.ndarray, axis: int, n_out: int) -> np.ndarray:
@@ -78,6 +105,30 @@ def _pass(a: np.ndarray, wk: np.ndarray, axis: int, n_out: int) -> np.ndarray:
     sl = [slice(None)] * a.ndim
     sl[axis] = slice(L // 2, L // 2 + n_out)
     return full[tuple(sl)]
+
+
+def blocks(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Read-only view ``(H - h + 1, W - w + 1, h, w)`` of every ``shape`` block of the 2-D array ``a``:
+    ``blocks(a, s)[y, x]`` is ``a[y:y + h, x:x + w]`` (gathering many blocks is then one indexing)."""
+    H, W = a.shape
+    h, w = shape
+    return np.lib.stride_tricks.as_strided(a, (H - h + 1, W - w + 1, h, w), a.strides * 2, writeable=False)
+
+
+@lru_cache(maxsize=64)
+def _band_index(n_out: int, taps: int) -> tuple[np.ndarray, np.ndarray]:
+    j = np.tile(np.arange(n_out), taps)
+    return j + np.repeat(np.arange(taps), n_out), j
+
+
+def _banded(wk: np.ndarray, n_out: int) -> np.ndarray:
+    """``(n, n_out + taps - 1, n_out)`` matrices ``B`` with ``B[k, j + m, j] = wk[k, m]``: ``a @ B`` is the pass
+    ``out[.., j] = sum_m wk[m] * a[.., j + m]``."""
+    n, taps = wk.shape
+    r, c = _band_index(n_out, taps)
+    B = np.zeros((n, n_out + taps - 1, n_out), wk.dtype)
+    B[:, r, c] = np.repeat(wk, n_out, axis=1)
+    return B
 
 
 def _sample_one(C, kx, ky, wx, dwx, wy, dwy, shape, derivatives):
@@ -129,26 +180,16 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
     n = x0.size
     if n == 1:
         return _sample_one(C, int(kx[0]), int(ky[0]), wx[0], dwx[0], wy[0], dwy[0], shape, derivatives)
-    taps = ORDER + 1
     ext = ORDER  # extra rows / columns of support
-    rows = ky[:, None] - SUPPORT_LO + np.arange(h + ext)[None, :]  # (n, h+ext)
-    cols = kx[:, None] - SUPPORT_LO + np.arange(w + ext)[None, :]
-    block = C[rows[:, :, None], cols[:, None, :]]  # (n, h+ext, w+ext)
-    ax = np.zeros((n, h + ext, w), C.dtype)
-    dax = np.zeros((n, h + ext, w), C.dtype) if derivatives else None
-    for m in range(taps):
-        sl = block[:, :, m:m + w]
-        ax += wx[:, m, None, None] * sl
-        if derivatives:
-            dax += dwx[:, m, None, None] * sl
-    V = np.zeros((n, h, w), C.dtype)
-    Vx = np.zeros((n, h, w), C.dtype) if derivatives else None
-    Vy = np.zeros((n, h, w), C.dtype) if derivatives else None
-    for m in range(taps):
-        V += wy[:, m, None, None] * ax[:, m:m + h, :]
-        if derivatives:
-            Vx += wy[:, m, None, None] * dax[:, m:m + h, :]
-            Vy += dwy[:, m, None, None] * ax[:, m:m + h, :]
+    block = blocks(C, (h + ext, w + ext))[ky - SUPPORT_LO, kx - SUPPORT_LO]  # (n, h+ext, w+ext)
+    # the separable filter passes as products with banded matrices, batched over the windows
+    bx = _banded(wx, w)
+    ax = block @ bx                              # (n, h+ext, w)
+    by = _banded(wy, h).transpose(0, 2, 1)       # (n, h, h+ext)
+    V = by @ ax
+    if derivatives:
+        Vx = by @ (block @ _banded(dwx, w))
+        Vy = _banded(dwy, h).transpose(0, 2, 1) @ ax
     if derivatives:
         return V, Vx, Vy
     return V
