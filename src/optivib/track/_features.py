@@ -43,7 +43,7 @@ import numpy as np
 from .._errors import OptivibError
 from ..detect._checkerboard import uint8_mapping
 from ._frames import first_frame, first_frames, truncation
-from ._register import WindowSet, register_windows
+from ._register import PhaseCache, RegistrationResult, WindowSet, register_windows
 from ._result import Reason, Tracks
 from ._spline import SUPPORT_HI, SUPPORT_LO, sample_windows, spline_coefficients
 
@@ -62,6 +62,16 @@ _CHAIN_FRAMES = 6  # a point located this many frames ago is followed from there
 # picture (frame-rate conversion, duplicated frames); two frames with independent noise sigma differ by
 # 1.13 sigma on average, so this is noise below ~0.45 grey levels, i.e. nothing new
 _REPEAT_GREY = 0.5
+_SPLINE_MARGIN = 16  # px of image around a patch whose spline stands in for the whole frame's
+# fast path: a point valid in the previous frame is registered from its prediction directly, without the
+# coarse LK track, and kept if it moved at most this far from the prediction (well inside the basin of the
+# fine registration) with a residual within this ratio of its last one; otherwise it takes the full path
+_FAST_STEP_PX = 0.5
+_FAST_RESIDUAL_RATIO = 1.25
+# the fit floor (the residual against the last valid frame) of a point whose residual is below this fraction
+# of the gate times its last floor is not registered again until _FLOOR_EVERY frames have passed
+_FLOOR_SKIP = 0.8
+_FLOOR_EVERY = 10
 
 
 def _noise_sigma(img: np.ndarray) -> float:
@@ -159,17 +169,19 @@ class _Template:
             patches = ndimage.gaussian_filter(patches, (0, self.prefilter, self.prefilter), mode="nearest",
                                               truncate=3.0)
         # each patch its own spline (mirror boundary): no leakage between neighbours in the mosaic
-        self.C = np.concatenate([spline_coefficients(p) for p in patches], axis=0)
+        self.C = spline_coefficients(patches).reshape(-1, self.P)
         y0 = self.y_in_mosaic + _PAD
         # WindowSet's origin is used only as origin[0] + x0 and origin[1] + y0 (and subtracted again),
         # so a per-window origin (2, n) places each mosaic patch at its own frame position
         origin = np.stack([self.patch_org[:, 0], self.patch_org[:, 1] - self.y_in_mosaic])
         self.ws = WindowSet(self.C, origin, np.full(self.n, _PAD), y0, (self.S, self.S))
+        self.cache = PhaseCache()  # the windows' Jacobians per phase cell (register_windows)
 
     def copy(self) -> "_Template":
         out = _Template(self.centres, self.S, self.prefilter)
         out.C = self.C.copy()
         out.ws = WindowSet(out.C, self.ws.origin_xy_px, self.ws.x0, self.ws.y0, self.ws.shape)
+        out.cache = PhaseCache()
         return out
 
     def subset(self, idx: np.ndarray) -> WindowSet:
@@ -186,28 +198,46 @@ class _Template:
         if self.prefilter > 0:
             patches = ndimage.gaussian_filter(patches, (0, self.prefilter, self.prefilter), mode="nearest",
                                               truncate=3.0)
-        for i, patch in zip(idx, patches):
-            self.C[self._rows(i)] = spline_coefficients(patch)
+        if len(idx):
+            C = spline_coefficients(patches)
+            for i, c in zip(idx, C):
+                self.C[self._rows(i)] = c
+            self.cache.forget(self.ws.x0[idx], self.ws.y0[idx])
 
     def restore(self, idx: np.ndarray, other: "_Template") -> None:
         """Windows ``idx`` back to ``other``'s content, in place."""
         for i in idx:
             self.C[self._rows(i)] = other.C[self._rows(i)]
+        self.cache.forget(self.ws.x0[idx], self.ws.y0[idx])
 
 
 def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndarray, offset: np.ndarray,
                    use: np.ndarray):
-    """Each used point's patch from ``img`` at displacement ``p``, normalised; (patches, ok)."""
-    Cf = spline_coefficients(img)
+    """Each used point's patch from ``img`` at displacement ``p``, normalised; (patches, ok).
+
+    Only the neighbourhood of each patch is interpolated: its own spline over the patch and a margin of
+    ``_SPLINE_MARGIN`` px (the B-spline prefilter's influence decays by 0.43 per pixel, so the values
+    equal those of the whole frame's spline to ~1e-6 of the contrast) - the cost does not grow with the
+    frame.
+    """
+    H, W = img.shape
     P = tpl.P
     sx = tpl.patch_org[:, 0] + p[:, 0]
     sy = tpl.patch_org[:, 1] + p[:, 1]
-    ok = (use & np.isfinite(sx) & np.isfinite(sy) & (sx >= SUPPORT_LO) & (sy >= SUPPORT_LO)
-          & (sx <= Cf.shape[1] - P - SUPPORT_HI) & (sy <= Cf.shape[0] - P - SUPPORT_HI)
-          & np.isfinite(gain) & (gain > 0))
+    with np.errstate(invalid="ignore"):
+        ok = (use & np.isfinite(sx) & np.isfinite(sy) & (sx >= SUPPORT_LO) & (sy >= SUPPORT_LO)
+              & (sx <= W - P - SUPPORT_HI) & (sy <= H - P - SUPPORT_HI) & np.isfinite(gain) & (gain > 0))
     out = np.zeros((tpl.n, P, P))
     if ok.any():
-        V = sample_windows(Cf, sx[ok], sy[ok], (P, P), derivatives=False)
+        m = _SPLINE_MARGIN
+        L = P + 2 * m + 1
+        kx = np.floor(sx[ok]).astype(np.int64)
+        ky = np.floor(sy[ok]).astype(np.int64)
+        rows = np.clip(ky[:, None] - m + np.arange(L), 0, H - 1)
+        cols = np.clip(kx[:, None] - m + np.arange(L), 0, W - 1)
+        C = spline_coefficients(img[rows[:, :, None], cols[:, None, :]]).reshape(-1, L)
+        k = np.arange(kx.size)
+        V = sample_windows(C, m + sx[ok] - kx, k * L + m + sy[ok] - ky, (P, P), derivatives=False)
         out[ok] = (V - offset[ok, None, None]) / gain[ok, None, None]
     return out, ok
 
@@ -273,11 +303,15 @@ class _Tracker:
         self.base_cov = np.zeros((n, 2, 2))   # carried over by reference updates, px^2
         self.updated_at = np.full(n, -1)      # frame index of the active template (-1: the reference frame)
         self.images = {}                      # recent frames: index -> (image, 8-bit image)
+        self.frame_tpl = {}                   # recent frames as templates (:meth:`_frame_template`)
         self.picture = 0                      # number of the current picture (repeated frames share one)
         self.val_picture = np.full(n, -1)     # picture of each point's last valid sample
         self.loc = (np.full((n, 2), np.nan), np.full(n, -1))  # last located displacement, its frame
         # last valid sample: displacement, covariance, gain, offset, frame
         self.val = (np.full((n, 2), np.nan), np.zeros((n, 2, 2)), np.ones(n), np.zeros(n), np.full(n, -1))
+        self.val_residual = np.full(n, np.nan)  # residual of the last valid sample against its active template
+        self.floor_est = np.full(n, np.nan)     # the last fit floor registered (:meth:`_floor`), and its frame
+        self.floor_at = np.full(n, -1)
 
     def set_templates(self, patches: np.ndarray) -> None:
         """Replace the original templates (e.g. by the average of the first frames); forget the history."""
@@ -303,22 +337,26 @@ class _Tracker:
         fbe = np.linalg.norm((bwd - start).reshape(-1, 2), axis=1)
         return fwd.reshape(-1, 2), st_f.ravel().astype(bool) & st_b.ravel().astype(bool), fbe
 
-    def _coarse(self, cur, pred, index):
-        """LK displacement, status and forward-backward error of every point (see the class docstring)."""
+    def _coarse(self, cur, pred, index, known: np.ndarray, known_d: np.ndarray):
+        """LK displacement, status and forward-backward error of every point (see the class docstring);
+        the points ``known`` (the fast path's) are taken as located at ``known_d`` without LK."""
         n = self.tpl.n
         ref = self.p_ref.reshape(-1, 2)
         d = np.full((n, 2), np.nan)
         st = np.zeros(n, bool)
         fbe = np.full(n, np.inf)
+        d[known], st[known], fbe[known] = known_d, True, 0.0
+        todo = np.ones(n, bool)
+        todo[known] = False
         loc_p, loc_f = self.loc
-        chain = (loc_f >= 0) & (index - loc_f <= _CHAIN_FRAMES) & (loc_f != index)
+        chain = todo & (loc_f >= 0) & (index - loc_f <= _CHAIN_FRAMES) & (loc_f != index)
         for f in np.unique(loc_f[chain]):
             sel = np.flatnonzero(chain & (loc_f == f))
             start = ref[sel] + loc_p[sel]
             guess = ref[sel] + pred[sel]
             fwd, s, e = self._lk(self.images[f][1], cur, start, guess)
             d[sel], st[sel], fbe[sel] = fwd - ref[sel], s, e
-        rest = np.flatnonzero(~chain)
+        rest = np.flatnonzero(todo & ~chain)
         if rest.size:
             guess = pred[rest].copy()
             held = np.flatnonzero(st & (fbe < self.fb))
@@ -335,7 +373,7 @@ class _Tracker:
     def _fine(self, img, tpl, idx, d0):
         """Register windows ``idx`` of ``tpl`` from ``d0[idx]``; (result, reason per window)."""
         rr = register_windows(img, tpl.subset(idx), d0[idx], gain0=self.gain[idx], offset0=self.offset[idx],
-                              prefilter_sigma_px=self.prefilter)
+                              prefilter_sigma_px=self.prefilter, cache=tpl.cache)
         fine = np.full(idx.size, int(Reason.OK))
         fine[~rr.inside] = Reason.OUT_OF_FRAME
         fine[(fine == 0) & ~rr.converged] = Reason.NOT_CONVERGED
@@ -347,11 +385,22 @@ class _Tracker:
         n = self.tpl.n
         cur = np.ascontiguousarray(self.to8(img))
         last = max(self.images) if self.images else None
-        if last is not None and np.mean(np.abs(cur.astype(np.int16) - self.images[last][1])) < _REPEAT_GREY:
+        if last is not None and self.cv2.norm(cur, self.images[last][1], self.cv2.NORM_L1) < _REPEAT_GREY * cur.size:
             self.n_repeats += int(update)
         elif last is not None:
             self.picture += 1
-        d_lk, st, fbe = self._coarse(cur, pred, index)
+        # fast path: points valid in the previous frame, registered from their prediction
+        vf = self.val[4]
+        eligible = np.flatnonzero((vf >= 0) & (vf == last) & self._window_inside(pred)) if last is not None \
+            else np.zeros(0, np.int64)
+        fast = eligible[:0]
+        if eligible.size:
+            r_f, f_f = self._fine(img, self.tpl, eligible, pred)
+            with np.errstate(invalid="ignore"):
+                held = ((f_f == Reason.OK) & (np.linalg.norm(r_f.p_xy_px - pred[eligible], axis=1) <= _FAST_STEP_PX)
+                        & (r_f.residual_sigma <= _FAST_RESIDUAL_RATIO * self.val_residual[eligible]))
+            fast = eligible[held]
+        d_lk, st, fbe = self._coarse(cur, pred, index, fast, r_f.p_xy_px[held] if fast.size else pred[fast])
         reason = np.full(n, int(Reason.OK))
         # out of frame first: by the coarse estimate where LK held, else by the prediction
         where = np.where(st[:, None] & np.isfinite(d_lk), d_lk, pred)
@@ -366,14 +415,30 @@ class _Tracker:
         offset = np.full(n, np.nan)
         res = np.full(n, np.nan)     # residual against the original template (the grouping's mixed test)
         if good.size:
-            rr, fine = self._fine(img, self.tpl, good, d_lk)
+            slow = np.setdiff1d(good, fast, assume_unique=True)
+            if fast.size:
+                parts = [(fast, r_f, np.flatnonzero(held), f_f[held])]
+                if slow.size:
+                    r_s, f_s = self._fine(img, self.tpl, slow, d_lk)
+                    parts.append((slow, r_s, slice(None), f_s))
+                rr, fine = _combine(good, parts)
+            else:
+                rr, fine = self._fine(img, self.tpl, good, d_lk)
             res[good] = rr.residual_sigma
             fits = fine == Reason.OK
             upd = self.updated_at[good] >= 0
-            # the floor of every registered point, once per frame (all three fit tests below use it)
+            # the floor of the registered points, once per frame (all three fit tests below use it); skipped
+            # where the residual is clearly below the gate on a recent floor (unknown floor: fits)
             floor = np.full(n, np.nan)
             if self.gate > 0 and (update or upd.any()):
-                floor[good] = self._floor(img, good, d_lk, index)
+                with np.errstate(invalid="ignore"):
+                    skip = ((rr.residual_sigma <= _FLOOR_SKIP * self.gate * self.floor_est[good])
+                            & (index - self.floor_at[good] < _FLOOR_EVERY) & ~upd & (fine == Reason.OK))
+                need = good if not skip.all() else good[:0]  # all at once: the cost is per frame, not per point
+                if need.size:
+                    floor[need] = self._floor(img, need, d_lk, index)
+                    got = need[np.isfinite(floor[need])]
+                    self.floor_est[got], self.floor_at[got] = floor[got], index
             if self.gate > 0 and update:
                 fits &= self._fits(rr, floor[good])
             if upd.any():
@@ -411,13 +476,17 @@ class _Tracker:
             gain[good], offset[good] = rr.gain, rr.offset
             self.gain[okg] = rr.gain[ok]
             self.offset[okg] = rr.offset[ok]
+            self.val_residual[okg] = rr.residual_sigma[ok]
         self._remember(index, img, cur, raw, p, cov, gain, offset)
         return _FrameOut(p, cov, reason, raw, gain, offset, res, self.updated_at.copy())
 
     def _floor(self, img, idx, d0, index) -> np.ndarray:
         """Residual of windows ``idx`` against the point's last valid frame (registered here for the purpose),
-        grey levels; NaN for points without a recent valid frame of another picture to compare with."""
-        vp, _, vg, vo, vf = self.val
+        grey levels; NaN for points without a recent valid frame of another picture to compare with.
+
+        That frame's windows, resampled at the point's displacement there, are the template
+        (:meth:`_frame_template`: built once per frame and shared by the frames after it)."""
+        vp, _, _, _, vf = self.val
         # a repeated picture (frame-rate conversion) fits where the picture fitted: nothing to compare
         recent = ((vf[idx] >= 0) & (index - vf[idx] <= _CHAIN_FRAMES) & (vf[idx] != index)
                   & (self.val_picture[idx] != self.picture))
@@ -426,15 +495,34 @@ class _Tracker:
         fk = np.full(k.size, np.nan)
         for f in np.unique(vf[k]):
             sel = np.flatnonzero(vf[k] == f)
-            tmp = _Template(self.tpl.centres[k[sel]], self.tpl.S, self.prefilter)
-            use = np.ones(sel.size, bool)
-            patches, okp = _resample_back(self.images[f][0], tmp, vp[k[sel]], vg[k[sel]], vo[k[sel]], use)
-            tmp.set(patches)
-            r = register_windows(img, tmp.ws, d0[k[sel]], gain0=self.gain[k[sel]], offset0=self.offset[k[sel]],
-                                 prefilter_sigma_px=self.prefilter)
-            fk[sel] = np.where(okp & r.converged, r.residual_sigma, np.nan)
+            tpl, slot = self._frame_template(int(f))
+            j = slot[k[sel]]
+            have = j >= 0
+            sel, j, kk = sel[have], j[have], k[sel][have]
+            if not sel.size:
+                continue
+            r = register_windows(img, tpl.subset(j), d0[kk], gain0=self.gain[kk], offset0=self.offset[kk],
+                                 prefilter_sigma_px=self.prefilter, cache=tpl.cache)
+            fk[sel] = np.where(r.converged, r.residual_sigma, np.nan)
         floor[recent] = fk
         return floor
+
+    def _frame_template(self, f: int):
+        """Frame ``f``'s windows of the points last valid there, resampled at their displacement in that
+        frame and normalised to its photometry, as a template; (template, slot per point or -1)."""
+        got = self.frame_tpl.get(f)
+        if got is not None:
+            return got
+        vp, _, vg, vo, vf = self.val
+        patches, ok = _resample_back(self.images[f][0], self.tpl, vp, vg, vo, vf == f)
+        use = np.flatnonzero(ok)
+        slot = np.full(self.tpl.n, -1)
+        slot[use] = np.arange(use.size)
+        tpl = _Template(self.tpl.centres[use], self.tpl.S, self.prefilter)
+        if use.size:
+            tpl.set(patches[use])
+        self.frame_tpl[f] = (tpl, slot)
+        return tpl, slot
 
     def _fits(self, rr, floor, unknown: bool = True) -> np.ndarray:
         """Does the registration ``rr`` fit: residual within ``gate`` times ``floor`` (:meth:`_floor` of the
@@ -453,6 +541,7 @@ class _Tracker:
         keep = set(loc_f[loc_f >= index - _CHAIN_FRAMES]) | set(vf[vf >= index - _CHAIN_FRAMES])
         for f in [f for f in self.images if f not in keep]:
             del self.images[f]
+            self.frame_tpl.pop(f, None)
 
     def _update(self, idx: np.ndarray, index: int) -> np.ndarray:
         """Windows ``idx`` take their template from their last valid frame (if recent); the indices updated."""
@@ -473,6 +562,22 @@ class _Tracker:
             self.n_updates[sel] += 1
             done.append(sel)
         return np.sort(np.concatenate(done)) if done else idx[:0]
+
+
+def _combine(idx: np.ndarray, parts) -> tuple[RegistrationResult, np.ndarray]:
+    """One registration result and reasons for the points ``idx`` (sorted) from ``(points, result, rows,
+    reasons)`` parts that cover them."""
+    m = idx.size
+    out = RegistrationResult(p_xy_px=np.full((m, 2), np.nan), cov_px2=np.full((m, 2, 2), np.nan),
+                             gain=np.full(m, np.nan), offset=np.full(m, np.nan), residual_sigma=np.full(m, np.nan),
+                             ncc=np.zeros(m), converged=np.zeros(m, bool), inside=np.ones(m, bool), n_iter=0)
+    fine = np.empty(m, np.int64)
+    for pts, r, rows, reasons in parts:
+        j = np.searchsorted(idx, pts)
+        for name in ("p_xy_px", "cov_px2", "gain", "offset", "residual_sigma", "ncc", "converged", "inside"):
+            getattr(out, name)[j] = getattr(r, name)[rows]
+        fine[j] = reasons
+    return out, fine
 
 
 def _merge(rr, j, other, sel) -> None:
