@@ -60,7 +60,7 @@ from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
 from ._frames import first_frame, first_frames, truncation
-from ._register import WindowSet, gaussian_radius, register_windows
+from ._register import PhaseCache, WindowSet, gaussian_radius, register_windows
 from ._result import Reason, Tracks
 from ._spline import sample_windows, spline_coefficients
 
@@ -69,6 +69,9 @@ __all__ = ["track_checkerboard"]
 log = logging.getLogger(__name__)
 
 _PAD = 4  # template pixels kept around every window for the spline support
+# fast path: a marker valid in the previous frame is registered from its prediction without the coarse LK
+# track, and kept if it moved at most this far from the prediction (well inside the fine registration's basin)
+_FAST_STEP_PX = 0.5
 _SHARPNESS_LIMIT_PX = 1.0  # total edge blur below which aliasing biases sub-pixel shifts (see _edge_sigma_px)
 
 
@@ -322,9 +325,9 @@ class _Tracker:
         """Use ``T`` (raw, or already low-passed with ``self.prefilter``) as the reference template."""
         self.Tf = T if filtered else self._lowpass(T)
         self.C = spline_coefficients(self.Tf)
-        self._cov_t: dict = {}  # covariance caches of register_windows, per window set
-        self._cov_c: dict = {}
-        self._cov_p: dict = {}
+        self._cache_t = PhaseCache()  # Jacobians of the template's windows per phase cell, per window set
+        self._cache_c = PhaseCache()
+        self._cache_p = PhaseCache()
         self.ws_target = WindowSet(self.C, self.t_org, np.array([_PAD]), np.array([_PAD]), self.target_win)
         self.ws_core = WindowSet(self.C, self.t_org, np.array([self.core_x0]), np.array([self.core_y0]),
                                  self.core_win)
@@ -352,10 +355,19 @@ class _Tracker:
         return (V - res.offset) / res.gain
 
     # -- one frame --------------------------------------------------------------
-    def process(self, img: np.ndarray, org: np.ndarray, p_pred: np.ndarray) -> _FrameResult:
-        """Track one frame.  ``img`` may be a crop whose pixel (0, 0) is at frame coordinates ``org``."""
-        cv2 = self.cv2
+    def process(self, img: np.ndarray, org: np.ndarray, p_pred: np.ndarray, fast: bool = False) -> _FrameResult:
+        """Track one frame.  ``img`` may be a crop whose pixel (0, 0) is at frame coordinates ``org``.
+
+        ``fast``: the marker was valid in the previous frame, so the fine registration starts from the
+        prediction without the coarse LK track; the frame takes the full path when the target then
+        moves more than ``_FAST_STEP_PX`` from the prediction or fails a check."""
         n = self.n
+        if fast:
+            res = self._fine(img, org, p_pred, np.full(n, int(Reason.OK)), np.tile(p_pred, (n, 1)), p_pred,
+                             fast=True)
+            if res is not None:
+                return res
+        cv2 = self.cv2
         nint = np.rint(p_pred).astype(np.int64)
         bx0, by0, bx1, by1 = self.lk_box
         cx0, cy0 = bx0 + nint[0] - int(org[0]), by0 + nint[1] - int(org[1])
@@ -390,13 +402,19 @@ class _Tracker:
             res.point_reason[:] = np.where(reason == Reason.OK, Reason.TOO_FEW_POINTS, reason)
             return res
         p_coarse = np.median(d_coarse[good], axis=0)
+        return self._fine(img, org, p_coarse, reason, d_coarse, p_pred)
 
+    def _fine(self, img, org, p_coarse, reason, d_coarse, p_pred, fast: bool = False) -> _FrameResult | None:
+        """Fine registration of the target and its corners from the coarse estimate (``fast``: None when the
+        target does not pass, so that the frame takes the full path)."""
+        n = self.n
+        good = reason == Reason.OK
         # low-pass the frame once, on the template region at the coarse position (+ slack for the fine
         # steps and the filter's reach); target and corner windows are all inside it
         slack = 3 + gaussian_radius(self.prefilter)
         q = np.rint(p_coarse).astype(np.int64)
         ih, iw = img.shape[:2]
-        for ws_full, cache in ((self.ws_target, self._cov_t), (self.ws_core, self._cov_c)):
+        for ws_full, cache in ((self.ws_target, self._cache_t), (self.ws_core, self._cache_c)):
             th, tw = ws_full.shape
             fx0 = int(self.t_org[0] - org[0]) + int(ws_full.x0[0]) + q[0] - slack
             fy0 = int(self.t_org[1] - org[1]) + int(ws_full.y0[0]) + q[1] - slack
@@ -404,22 +422,25 @@ class _Tracker:
             if fx0 >= 0 and fy0 >= 0 and fx1 <= iw and fy1 <= ih:
                 break
         else:  # not even the board itself is inside the frame
-            return _lost(n, Reason.OUT_OF_FRAME)
+            return None if fast else _lost(n, Reason.OUT_OF_FRAME)
         sub = self._lowpass(img[fy0:fy1, fx0:fx1].astype(np.float64))
         sorg = org + np.array([fx0, fy0], dtype=np.float64)
         ws_t = WindowSet(self.C, self.t_org - sorg, ws_full.x0, ws_full.y0, ws_full.shape)
         rt = register_windows(sub, ws_t, p_coarse, gain0=self.last_gain, offset0=self.last_offset,
-                              prefilter_sigma_px=self.prefilter, prefiltered=True, cov_cache=cache)
+                              prefilter_sigma_px=self.prefilter, prefiltered=True, cache=cache)
+        if fast and not (rt.converged[0] and rt.inside[0] and rt.ncc[0] >= self.min_ncc
+                         and np.linalg.norm(rt.p_xy_px[0] - p_pred) <= _FAST_STEP_PX):
+            return None
         if rt.converged[0] and rt.inside[0] and np.isfinite(rt.gain[0]) and rt.gain[0] > 0:
             self.last_gain, self.last_offset = float(rt.gain[0]), float(rt.offset[0])  # photometric start
         ws_p = WindowSet(self.C, self.t_org - sorg, self.ws_points.x0, self.ws_points.y0, self.ws_points.shape)
         # corners start from the whole-target estimate (a rigid marker: within ~0.01 px of their own
         # optimum, so one or two iterations suffice) unless their own coarse track disagrees
         p_t = rt.p_xy_px[0]
-        own = good & (np.linalg.norm(d_coarse - p_t, axis=1) > 0.3)
+        own = good & (np.linalg.norm(d_coarse - p_t, axis=1) > 0.3) if not fast else np.zeros(n, bool)
         p0 = np.where(own[:, None], d_coarse, p_t)
         rp = register_windows(sub, ws_p, p0, gain0=rt.gain[0], offset0=rt.offset[0],
-                              prefilter_sigma_px=self.prefilter, prefiltered=True, cov_cache=self._cov_p)
+                              prefilter_sigma_px=self.prefilter, prefiltered=True, cache=self._cache_p)
 
         def checks(r, start):  # (the residual test against the noise reference comes later: _NoiseReference)
             out = np.full(r.p_xy_px.shape[0], int(Reason.OK))
@@ -700,7 +721,7 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
             if res is None or not res.located:
                 res = _lost(n, Reason.NOT_ACQUIRED)
         else:
-            res = tr.process(im, full_org, p_pred)
+            res = tr.process(im, full_org, p_pred, fast=results[-1].valid)
         res.duplicate = is_duplicate(im, full_org)
         noise.add(res)
         lost = not res.located
