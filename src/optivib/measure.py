@@ -201,6 +201,7 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
             "start": start, "stop": stop,
             "truncated": bool(first.truncated),
             "truncation_message": first.truncation_message,
+            "skipped_frames": [{"frame": int(i), "reason": r} for i, r in getattr(video, "skipped_frames", [])],
         },
         "frames": {"tracked": first.n_frames,
                    "target_valid": {t.target: int(t.target_valid.sum()) for t in tracks_list},

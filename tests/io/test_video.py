@@ -357,16 +357,23 @@ def test_truncated_fragmented_mp4_is_flagged(tmp_path):
     assert src.truncated and "frag_cut.mp4" in src.truncation_message
 
 
-def test_corrupt_middle_stops_at_decode_error(noisy_mp4, tmp_path):
+@pytest.mark.parametrize("prefetch", [0, 2])
+def test_corrupt_frame_in_the_middle_is_flagged_and_skipped(noisy_mp4, tmp_path, caplog, prefetch):
     data = bytearray(Path(noisy_mp4).read_bytes())
     mid = len(data) // 2
     data[mid: mid + 2000] = bytes(2000)
     bad = tmp_path / "corrupt.mp4"
     bad.write_bytes(bytes(data))
-    with open_video(bad) as src:
-        n = len(list(src))
-    assert 0 < n < 60
-    assert src.truncated and src.truncation_message.startswith(f"{bad}: ")
+    n_ref = len(list(open_video(noisy_mp4)))
+    with caplog.at_level("WARNING"), open_video(bad, prefetch=prefetch) as src:
+        frames = list(src)
+    skipped = [i for i, _ in src.skipped_frames]
+    # the refused packet's frame is missing, flagged by index, and the decoding went on after it
+    assert skipped and all(0 < i < n_ref - 1 for i in skipped)
+    assert [f.index for f in frames] == [i for i in range(n_ref) if i not in skipped]
+    assert not src.truncated
+    assert any(f"frame {skipped[0]} could not be decoded" in r.getMessage() for r in caplog.records)
+    assert wait_no_prefetch_threads()
 
 
 def test_truncated_mkv_is_flagged_from_duration(tmp_path):

@@ -73,6 +73,9 @@ _DECLARED_FRAMES_SLACK = 2
 #: interpreter switch interval while a prefetch thread decodes (see _prefetched)
 _PREFETCH_SWITCH_INTERVAL_S = 2e-4
 
+#: a stream whose decoder refuses this many packets in a row has ended (see _decode_stream)
+_MAX_CONSECUTIVE_DECODE_ERRORS = 25
+
 _GLOB_MAGIC = re.compile(r"[*?[]")
 
 
@@ -128,6 +131,7 @@ class _Backend:
     bit_depth: int | None = None        # bits per sample of the source, if known
     n_seen = 0                          # frames seen by the last pass (decoded or listed)
     failure_reason = ""                 # why the last pass stopped early, if it did
+    skipped: list = []                  # (index, reason) of frames the last pass could not decode and skipped
 
     def frames(self, start: int, stop: int | None,
                note_truncated: Callable[[str], None]) -> Iterator[tuple[int, float | None, np.ndarray]]:
@@ -217,6 +221,7 @@ class _ContainerBackend(_Backend):
         else:
             container, stream = self._open()
         failure: list[BaseException] = []
+        self.skipped = []
         n_seen = 0
         pts0 = None
         t_prev = None
@@ -228,6 +233,12 @@ class _ContainerBackend(_Backend):
                 index = n_seen
                 n_seen += 1
                 self.n_seen = n_seen
+                if isinstance(avf, _Skipped):  # its index stays taken: the frames after it keep theirs
+                    if index >= start and (stop is None or index < stop):
+                        self.skipped.append((index, _av_reason(avf.exc)))
+                        logger.warning("%s: frame %d could not be decoded (%s); skipped", self.path, index,
+                                       _av_reason(avf.exc))
+                    continue
                 pts = avf.pts if avf.pts is not None else avf.best_effort_timestamp
                 if index == 0:
                     pts0 = pts
@@ -281,21 +292,42 @@ class _ContainerBackend(_Backend):
                                f"ended at {t_prev:.3f} s after {n_seen} frames; {kept} frames kept")
 
 
-def _decode_stream(av, container, stream, failure: list) -> Iterator:
-    """Decoded frames of ``stream``; a demux/decode error ends the stream and is appended to ``failure``.
+class _Skipped:
+    """A packet of the stream that the decoder refused (corrupt data): one frame flagged and skipped."""
 
-    After an error the decoder is flushed so frames it already holds are not lost.
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+def _decode_stream(av, container, stream, failure: list) -> Iterator:
+    """Decoded frames of ``stream``, and a :class:`_Skipped` for each packet the decoder refused.
+
+    A corrupt packet in the middle of the stream costs its frame, not the rest of the recording;
+    after ``_MAX_CONSECUTIVE_DECODE_ERRORS`` refused packets in a row, or any demux (container
+    read) error, the stream ends and the error is appended to ``failure``.  After the end the
+    decoder is flushed so frames it already holds are not lost.
     """
     packets = container.demux(stream)
+    refused = 0
     while True:
         try:
             packet = next(packets)
-            decoded = packet.decode()
         except StopIteration:
-            return
+            break
         except av.FFmpegError as exc:
             failure.append(exc)
             break
+        try:
+            decoded = packet.decode()
+        except av.FFmpegError as exc:
+            refused += 1
+            if refused > _MAX_CONSECUTIVE_DECODE_ERRORS:
+                failure.append(exc)
+                break
+            if packet.size:
+                yield _Skipped(exc)
+            continue
+        refused = 0
         yield from decoded
     try:
         decoded = stream.codec_context.decode(None)
@@ -481,6 +513,8 @@ class VideoSource:
         fewer frames than the container declares).  Never reset.
     truncation_message : str
         One line explaining ``truncated`` ("" if not truncated).
+    skipped_frames : list of (int, str)
+        Frames of the last pass that could not be decoded and were skipped (a warning each).
     """
 
     def __init__(self, backend: _Backend, *, fps_hz: float | None, start: int, stop: int | None,
@@ -546,6 +580,11 @@ class VideoSource:
                            f"({backend.n_seen} frames)")
 
     # -- attributes --------------------------------------------------------
+    @property
+    def skipped_frames(self) -> list[tuple[int, str]]:
+        """``(index, reason)`` of the frames the last pass could not decode (corrupt packets), skipped."""
+        return list(getattr(self._backend, "skipped", ()))
+
     @property
     def n_frames(self) -> int | None:
         if self._n_counted is not None:
