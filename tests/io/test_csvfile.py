@@ -123,3 +123,10 @@ def test_write_csv_table_is_what_csv_writer_writes():
 
     w.writerows([g(a), g(b), str(int(c)), d] for a, b, c, d in zip(t, v, ok, why))
     assert out.getvalue() == ref.getvalue()
+
+
+def test_write_csv_table_missing_and_empty_text():
+    out = io.StringIO()
+    write_csv_table(out, ["a", "b", "c"], ([1.0, np.nan], [np.inf, 2.5], ["", "x"]), ("%.3f", "%.10g", "%s"),
+                    missing="")
+    assert out.getvalue() == "a,b,c\n1.000,,\n,2.5,x\n"

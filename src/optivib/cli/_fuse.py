@@ -32,10 +32,6 @@ def _nonneg_time(ctx, param, value):
     return value
 
 
-def _g(v: float) -> str:
-    return f"{float(v):.10g}" if math.isfinite(v) else ""
-
-
 def _span(traj) -> str:
     t = traj.t_s[traj.valid]
     return f"{t[0]:.6g} to {t[-1]:.6g} s" if t.size else "no valid sample"
@@ -121,7 +117,10 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
       optivib fuse slam.txt marker.csv --reference tcp.csv --align-frames -o fused
       optivib fuse a.csv b.csv --reference ref.csv --calibration-window 0 30 --max-age 0.05 -o out
     """
+    import numpy as np
+
     from ..io import atomic_path, atomic_write, ensure_output_dir
+    from ..io._csvfile import write_csv_table
     from ..io._tables import package_versions
     from ..pose import (align_trajectories, errors_markdown, fuse as fuse_sources, pose_errors,
                         weights_from_covariance, weights_from_reference)
@@ -170,14 +169,11 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
     out = ensure_output_dir(output)
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(atomic_write(out / "fused.csv"))
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow([*FUSED_COLUMNS, *(f"used_{n}" for n in fused.names)])
         tr, sig = fused.traj, fused.sigma
-        for k in range(tr.n):
-            pose = ([f"{v:.9f}" for v in tr.position_m[k]] + [f"{v:.9f}" for v in tr.quat_xyzw[k]]
-                    if tr.valid[k] else [""] * 7)
-            w.writerow([f"{tr.t_s[k]:.9f}", *pose, fused.state[k], *(_g(v) for v in sig[k]),
-                        *(str(int(u)) for u in fused.sources_used[k])])
+        pose = np.where(tr.valid[:, None], np.c_[tr.position_m, tr.quat_xyzw], np.nan)  # invalid: empty cells
+        write_csv_table(f, [*FUSED_COLUMNS, *(f"used_{n}" for n in fused.names)],
+                        [tr.t_s, *pose.T, fused.state, *sig.T, *np.asarray(fused.sources_used).T],
+                        ["%.9f"] * 8 + ["%s"] + ["%.10g"] * sig.shape[1] + ["%d"] * len(fused.names), missing="")
 
         f = stack.enter_context(atomic_write(out / "transitions.csv"))
         w = csv.writer(f, lineterminator="\n")

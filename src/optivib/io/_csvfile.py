@@ -352,7 +352,8 @@ def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list
 _WRITE_CHUNK_ROWS = 65536
 
 
-def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequence[str]) -> None:
+def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequence[str], *,
+                    missing: str = "nan") -> None:
     """Write a header row and the rows of ``columns`` to the text file ``f``, as :class:`csv.writer` would.
 
     Each row is formatted by one printf-style operation (``"%.9g,%.9g,%d,%s\\n" % row``),
@@ -367,13 +368,17 @@ def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequen
     columns : sequence of (n,) array_like
         The columns, all of one length.
     formats : sequence of str
-        One printf conversion per column: a float conversion (``"%.9g"``, ``"%.6f"``, ...;
-        a non-finite value is written ``nan``), ``"%d"`` (integers, booleans as 0/1) or
-        ``"%s"`` (text, quoted where :mod:`csv` would quote it).
+        One printf conversion per column: a float conversion (``"%.9g"``, ``"%.6f"``, ...),
+        ``"%d"`` (integers, booleans as 0/1) or ``"%s"`` (text, quoted where :mod:`csv`
+        would quote it).
+    missing : str, default "nan"
+        What a non-finite value of a float column is written as (``""``: an empty cell;
+        written as it is, not quoted).
     """
     csv.writer(f, lineterminator="\n").writerow(header)
     cells = []
-    for col, spec in zip(columns, formats, strict=True):
+    formats = list(formats)
+    for i, (col, spec) in enumerate(zip(columns, formats, strict=True)):
         if spec == "%s":
             text = [str(v) for v in col]
             quote = {v: _csv_cell(v) for v in set(text) if _csv_cell(v) != v}
@@ -382,7 +387,12 @@ def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequen
             cells.append(np.asarray(col).astype(np.int64).tolist())
         else:
             x = np.asarray(col, dtype=np.float64)
-            cells.append(np.where(np.isfinite(x), x, np.nan).tolist())
+            finite = np.isfinite(x)
+            if finite.all():
+                cells.append(x.tolist())
+            else:  # formatted here, the missing ones replaced
+                cells.append([spec % v if ok else missing for v, ok in zip(x.tolist(), finite.tolist())])
+                formats[i] = "%s"
     row = ",".join(formats) + "\n"
     rows = list(zip(*cells))
     for i in range(0, len(rows), _WRITE_CHUNK_ROWS):
@@ -390,7 +400,8 @@ def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequen
 
 
 def _csv_cell(text: str) -> str:
-    """``text`` as :class:`csv.writer` writes one cell (quoted when it holds a comma, quote or line end)."""
+    """``text`` as :class:`csv.writer` writes it in a row of several cells (quoted when it holds a comma,
+    quote or line end)."""
     out = io.StringIO()
-    csv.writer(out, lineterminator="\n").writerow([text])
-    return out.getvalue()[:-1]
+    csv.writer(out, lineterminator="\n").writerow([text, ""])
+    return out.getvalue()[:-2]
