@@ -64,23 +64,6 @@ def _name(quantity: str, unit: str) -> str:
     return f"{quantity}_{unit}" if unit else quantity
 
 
-def _read_rows(path: Path, what: str):
-    """Header and ``(line, fields)`` of the non-blank rows of a CSV file."""
-    from ..io._csvfile import read_csv_rows
-
-    return read_csv_rows(path, what=what)
-
-
-def _number(text: str, path: Path, line: int, column: str) -> float:
-    s = text.strip()
-    if s == "":
-        return math.nan
-    try:
-        return float(s)
-    except ValueError:
-        raise OptivibError(f"{path} line {line}: column {column!r} is {text!r}, expected a number") from None
-
-
 def _sigma_column(header, column: str) -> str | None:
     """The uncertainty column that belongs to ``column`` in a ``targets.csv``, if any."""
     candidates = [f"sigma_{column}"]
@@ -104,17 +87,21 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
     """
     import numpy as np
 
+    from ..io._csvfile import first_failure, mask_of, match_words, read_csv_columns
+
     path = Path(path)
-    header, rows = _read_rows(path, what)
+    tab = read_csv_columns(path, what=what)
+    header = tab.header
     missing = [c for c in ("t_s", column) if c not in header]
     if missing:
         opt = f" ({option})" if column in missing else ""
         raise OptivibError(f"{path}: no column {' and '.join(repr(c) for c in missing)}{opt}; "
                            f"available: {', '.join(header)}")
     chosen = None
+    rows = np.arange(len(tab))
     if "target" in header:
-        i_tg = header.index("target")
-        names = list(dict.fromkeys(r[i_tg] for _, r in rows))
+        per_row = np.asarray(tab.text("target"), dtype=object)
+        names = list(dict.fromkeys(per_row))
         if target is None:
             if len(names) > 1:
                 raise OptivibError(f"{path}: holds {len(names)} targets ({', '.join(names)}); choose one with --target")
@@ -123,7 +110,7 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
             if target not in names:
                 raise OptivibError(f"{path}: no target {target!r} (--target); targets in the file: {', '.join(names)}")
             chosen = target
-            rows = [(line, r) for line, r in rows if r[i_tg] == chosen]
+            rows = np.flatnonzero(per_row == chosen)
     elif target is not None:
         raise OptivibError(f"{path}: no 'target' column, so --target {target!r} cannot be selected")
     if sigma_column == "auto":
@@ -134,23 +121,22 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
         if sigma_column not in header:
             raise OptivibError(f"{path}: no column {sigma_column!r} (--sigma-column); available: {', '.join(header)}")
         sig_col = sigma_column
-    i_t, i_v = header.index("t_s"), header.index(column)
-    i_s = header.index(sig_col) if sig_col else None
-    i_ok = header.index("valid") if "valid" in header else None
-    n = len(rows)
-    t, v, s = np.empty(n), np.empty(n), np.full(n, np.nan)
+    numeric = ["t_s", column] + ([sig_col] if sig_col else [])
+    tab.parse(numeric)
+    n = rows.size
     ok = np.ones(n, dtype=bool)
-    for j, (line, r) in enumerate(rows):
-        if i_ok is not None:
-            flag = r[i_ok].strip().lower()
-            if flag in _FALSE:
-                ok[j] = False
-            elif flag not in _TRUE:
-                raise OptivibError(f"{path} line {line}: column 'valid' is {r[i_ok]!r}; expected 1 or 0")
-        t[j] = _number(r[i_t], path, line, "t_s")
-        v[j] = _number(r[i_v], path, line, column)
-        if i_s is not None:
-            s[j] = _number(r[i_s], path, line, sig_col)
+    checks = []  # (column, failing rows, message): in the order a row's cells are read
+    if "valid" in header:
+        is_true, bad = match_words(tab.text("valid"), _TRUE, _FALSE)
+        ok = is_true[rows]
+        checks.append(("valid", mask_of(bad, len(tab))[rows], "; expected 1 or 0"))
+    checks += [(c, mask_of(tab.bad(c), len(tab))[rows], ", expected a number") for c in numeric]
+    first = first_failure([m for _, m, _ in checks])
+    if first is not None:
+        i, (name, _, expected) = int(rows[first[0]]), checks[first[1]]
+        raise OptivibError(f"{path} line {tab.line[i]}: column {name!r} is {tab.cell(name, i)!r}{expected}")
+    t, v = tab.floats("t_s")[rows], tab.floats(column)[rows]
+    s = tab.floats(sig_col)[rows] if sig_col else np.full(n, np.nan)
     ok &= np.isfinite(t) & np.isfinite(v)
     where = f"{path}" + (f" target {chosen!r}" if chosen is not None else "")
     if np.count_nonzero(ok) < 8:

@@ -24,7 +24,8 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["RAGGED", "CsvColumns", "csv_records", "read_csv_columns", "read_csv_rows", "write_csv_table"]
+__all__ = ["RAGGED", "CsvColumns", "csv_records", "first_failure", "mask_of", "match_words", "read_csv_columns",
+           "read_csv_rows", "write_csv_table"]
 
 #: a row of nothing but separators and blanks, between two line ends (the precise reader skips it)
 _BLANK_ROW = re.compile(r"\n(?:[^\S\n]|,)*\n")
@@ -258,6 +259,47 @@ def _cells_to_floats(cells: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarr
         except ValueError:
             bad.append(i)
     return out, blank, np.array(bad, dtype=np.intp)
+
+
+def match_words(cells, true, false) -> tuple[np.ndarray, np.ndarray]:
+    """Flags spelt as words: ``(flags, bad rows)``, ``flags`` True where the stripped, lower-case cell is in ``true``.
+
+    Parameters
+    ----------
+    cells : sequence
+        The cells (any objects: written as ``str``).
+    true, false : collection of str
+        The lower-case spellings of each value (e.g. ``{"1", "true"}`` and ``{"0", "false"}``).
+
+    Returns
+    -------
+    flags : (n,) bool ndarray
+    bad : ndarray of int
+        Ascending indices of the cells that are in neither.
+    """
+    words = np.char.lower(np.char.strip(np.asarray([str(c) for c in cells], dtype=str)))
+    flags = np.isin(words, list(true))
+    return flags, np.flatnonzero(~flags & ~np.isin(words, list(false)))
+
+
+def first_failure(masks: Sequence[np.ndarray]) -> tuple[int, int] | None:
+    """``(row, check)`` of the first row failing one of the checks (``masks[check][row]`` True), or None.
+
+    For readers that test the cells of a row in a fixed order and report the first
+    failure in file order, as a row-by-row loop would.
+    """
+    failed = np.column_stack(masks)
+    rows = np.flatnonzero(failed.any(axis=1))
+    if not rows.size:
+        return None
+    return int(rows[0]), int(np.argmax(failed[rows[0]]))
+
+
+def mask_of(rows: np.ndarray, n: int) -> np.ndarray:
+    """(n,) bool, True at ``rows``."""
+    m = np.zeros(n, bool)
+    m[rows] = True
+    return m
 
 
 def read_csv_columns(path: str | os.PathLike, *, what: str = "", text: str | None = None, comment: str | None = None,

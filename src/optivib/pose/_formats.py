@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
-from ..io._csvfile import csv_records, read_csv_columns
+from ..io._csvfile import csv_records, first_failure, mask_of, read_csv_columns
 from ._trajectory import Trajectory
 
 __all__ = ["read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
@@ -535,9 +535,7 @@ def read_pose_csv(path, *, euler: str | None = None, name: str | None = None, fr
     n = len(tab)
 
     def is_bad(j):
-        m = np.zeros(n, bool)
-        m[tab.bad(names[j])] = True
-        return m
+        return mask_of(tab.bad(names[j]), n)
 
     # a sample with an empty pose cell is missing (its other pose cells are not read)
     empty = np.zeros(n, bool)
@@ -548,10 +546,9 @@ def read_pose_csv(path, *, euler: str | None = None, name: str | None = None, fr
     if cv is not None:
         checks.append((is_bad(cv), cv))
     checks += [(is_bad(j) & ~empty, j) for j in cp + cr]
-    failed = np.column_stack([m for m, _ in checks])
-    if failed.any():
-        i = int(np.flatnonzero(failed.any(axis=1))[0])
-        j = checks[int(np.argmax(failed[i]))][1]
+    first = first_failure([m for m, _ in checks])
+    if first is not None:
+        i, j = first[0], checks[first[1]][1]
         line = int(tab.line[i])
         if j is None:
             raise OptivibError(f"{path}: line {line}: expected {nf} fields (as the header), got {tab.n_fields[i]}")

@@ -475,10 +475,10 @@ class _Columns:
         name = next((h for h in self.header if h.lower() == "valid"), None)
         if name is None:
             return None
+        from ..io._csvfile import match_words
+
         values = self._raw(name)
-        text = np.char.lower(np.char.strip(np.asarray(values, dtype=str)))
-        out = np.isin(text, list(_TRUE))
-        bad = np.flatnonzero(~out & ~np.isin(text, list(_FALSE)))
+        out, bad = match_words(values, _TRUE, _FALSE)
         if bad.size:
             i = int(bad[0])
             raise OptivibError(f"{self.path} {self.where(i)}: column {name!r} is {values[i]!r}, expected 1 or 0")
