@@ -137,16 +137,19 @@ class PhaseCache:
         self.max_bytes = int(max_bytes)
         self._d: dict = {}
         self._bytes = 0
+        self._last = None  # (keys, J1, A1inv, B1) of the last call: iterations that stay in their cells
 
     def clear(self) -> None:
         self._d.clear()
         self._bytes = 0
+        self._last = None
 
     def forget(self, x0: np.ndarray, y0: np.ndarray) -> None:
         """Drop the entries of the windows with top-left template pixels ``(x0, y0)``."""
         gone = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
         for key in [k for k in self._d if (k[0], k[1]) in gone]:
             self._bytes -= self._d.pop(key)[0].nbytes
+        self._last = None
         if not self._d:
             self._bytes = 0
 
@@ -181,8 +184,12 @@ class PhaseCache:
                 self._d[keys[k]] = [J1[j], A1inv[j], None]
                 self._bytes += J1[j].nbytes
         entries = [self._d[k] for k in keys]
+        last = self._last
+        if last is not None and last[0] == keys and (prefilter_sigma_px <= 0 or last[3] is not None):
+            return last[1], last[2], last[3] if prefilter_sigma_px > 0 else None  # the same cells as before
         J1 = np.stack([e[0] for e in entries])
         A1inv = np.stack([e[1] for e in entries])
+        self._last = (keys, J1, A1inv, None)
         if prefilter_sigma_px <= 0:
             return J1, A1inv, None
         need = [j for j, e in enumerate(entries) if e[2] is None]
@@ -194,7 +201,9 @@ class PhaseCache:
             B1 = KJ @ KJ.transpose(0, 2, 1)
             for i, j in enumerate(need):
                 entries[j][2] = B1[i]
-        return J1, A1inv, np.stack([e[2] for e in entries])
+        B1 = np.stack([e[2] for e in entries])
+        self._last = (keys, J1, A1inv, B1)
+        return J1, A1inv, B1
 
 
 def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, gain0=None, offset0=None,
