@@ -87,7 +87,7 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
     """
     import numpy as np
 
-    from ..io._csvfile import first_failure, mask_of, match_words, read_csv_columns
+    from ..io._csvfile import read_csv_columns
 
     path = Path(path)
     tab = read_csv_columns(path, what=what)
@@ -100,8 +100,8 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
     chosen = None
     rows = np.arange(len(tab))
     if "target" in header:
-        per_row = np.asarray(tab.text("target"), dtype=object)
-        names = list(dict.fromkeys(per_row))
+        groups = tab.groups("target")
+        names = list(groups)
         if target is None:
             if len(names) > 1:
                 raise OptivibError(f"{path}: holds {len(names)} targets ({', '.join(names)}); choose one with --target")
@@ -110,7 +110,7 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
             if target not in names:
                 raise OptivibError(f"{path}: no target {target!r} (--target); targets in the file: {', '.join(names)}")
             chosen = target
-            rows = np.flatnonzero(per_row == chosen)
+            rows = groups[chosen]
     elif target is not None:
         raise OptivibError(f"{path}: no 'target' column, so --target {target!r} cannot be selected")
     if sigma_column == "auto":
@@ -121,22 +121,12 @@ def read_stream(path, column: str, *, target: str | None = None, sigma_column: s
         if sigma_column not in header:
             raise OptivibError(f"{path}: no column {sigma_column!r} (--sigma-column); available: {', '.join(header)}")
         sig_col = sigma_column
-    numeric = ["t_s", column] + ([sig_col] if sig_col else [])
-    tab.parse(numeric)
     n = rows.size
-    ok = np.ones(n, dtype=bool)
-    checks = []  # (column, failing rows, message): in the order a row's cells are read
-    if "valid" in header:
-        is_true, bad = match_words(tab.text("valid"), _TRUE, _FALSE)
-        ok = is_true[rows]
-        checks.append(("valid", mask_of(bad, len(tab))[rows], "; expected 1 or 0"))
-    checks += [(c, mask_of(tab.bad(c), len(tab))[rows], ", expected a number") for c in numeric]
-    first = first_failure([m for _, m, _ in checks])
-    if first is not None:
-        i, (name, _, expected) = int(rows[first[0]]), checks[first[1]]
-        raise OptivibError(f"{path} line {tab.line[i]}: column {name!r} is {tab.cell(name, i)!r}{expected}")
-    t, v = tab.floats("t_s")[rows], tab.floats(column)[rows]
-    s = tab.floats(sig_col)[rows] if sig_col else np.full(n, np.nan)
+    flags = [("valid", (_TRUE, _FALSE))] if "valid" in header else []
+    cells = tab.checked(flags + [("t_s", None), (column, None)] + ([(sig_col, None)] if sig_col else []), rows)
+    ok = cells.pop(0) if flags else np.ones(n, dtype=bool)
+    t, v = cells[0], cells[1]
+    s = cells[2] if sig_col else np.full(n, np.nan)
     ok &= np.isfinite(t) & np.isfinite(v)
     where = f"{path}" + (f" target {chosen!r}" if chosen is not None else "")
     if np.count_nonzero(ok) < 8:

@@ -345,8 +345,8 @@ def _read_csv(path: Path, target: str | None) -> _Track:
     tab.parse(numeric)
     rows = np.arange(len(tab))
     if "target" in header:
-        names_per_row = np.asarray(tab.text("target"), dtype=object)
-        names = list(dict.fromkeys(names_per_row))
+        groups = tab.groups("target")
+        names = list(groups)
         if target is None:
             if len(names) > 1:
                 raise OptivibError(f"{path}: holds targets {', '.join(names)}; choose one (target=)")
@@ -355,7 +355,7 @@ def _read_csv(path: Path, target: str | None) -> _Track:
             if target not in names:
                 raise OptivibError(f"{path}: no target {target!r}; targets in the file: {', '.join(names)}")
             chosen = target
-        rows = np.flatnonzero(names_per_row == chosen)
+        rows = groups[chosen] if names else rows
     else:
         chosen = target or "marker"
 

@@ -194,6 +194,11 @@ class CsvColumns:
         k = self._index(name)
         return self._rows[row][k] if self._rows is not None else self._data_lines()[row].split(",")[k]
 
+    def groups(self, name: str) -> dict[str, np.ndarray]:
+        """The values of column ``name`` (in the order they first appear) and the data rows holding each."""
+        per_row = np.asarray(self.text(name), dtype=object)
+        return {v: np.flatnonzero(per_row == v) for v in dict.fromkeys(per_row)}
+
     def _data_lines(self) -> list[str]:
         if self._lines is None:
             self._lines = self._text.split("\n")[1:len(self) + 1]
@@ -210,6 +215,48 @@ class CsvColumns:
     def bad(self, name: str) -> np.ndarray:
         """Ascending indices of the rows whose cell in column ``name`` is neither blank nor a number."""
         return self._converted(name)[2]
+
+    def checked(self, columns: Sequence[tuple[str, tuple | None]], rows: np.ndarray | None = None
+                ) -> list[np.ndarray]:
+        """Columns of the data rows ``rows``, checked in the order a row-by-row reader reads the cells.
+
+        Parameters
+        ----------
+        columns : sequence of (str, None or (true, false))
+            A column name and how its cells read: None, a number (a blank cell is NaN);
+            two collections of lower-case words, a 1/0 flag (True for a word of ``true``).
+        rows : (m,) int ndarray, optional
+            Data rows to read (default: all).
+
+        Returns
+        -------
+        list of (m,) ndarray
+            float64 for a number column, bool for a flag column.
+
+        Raises
+        ------
+        OptivibError
+            At the first bad cell of the first row that holds one (in a row, in the order
+            of ``columns``): ``"<file> line N: column 'x' is 'abc', expected a number"``,
+            or ``"...; expected 1 or 0"`` for a flag.
+        """
+        rows = np.arange(len(self)) if rows is None else rows
+        self.parse([name for name, words in columns if words is None])
+        out, failing = [], []
+        for name, words in columns:
+            if words is None:
+                out.append(self.floats(name)[rows])
+                bad = self.bad(name)
+            else:
+                flags, bad = match_words(self.text(name), *words)
+                out.append(flags[rows])
+            failing.append(mask_of(bad, len(self))[rows])
+        first = first_failure(failing)
+        if first is not None:
+            i, (name, words) = int(rows[first[0]]), columns[first[1]]
+            expected = ", expected a number" if words is None else "; expected 1 or 0"
+            raise OptivibError(f"{self.path} line {self.line[i]}: column {name!r} is {self.cell(name, i)!r}{expected}")
+        return out
 
     def parse(self, names: Sequence[str]) -> None:
         """Convert columns ``names`` to numbers in one C pass, where the file took the fast path.

@@ -21,7 +21,7 @@ import numpy as np
 
 from .._errors import OptivibError
 from ._peaks import Peaks, find_peaks
-from ._series import Series, _parse_rows, _read_csv, _uniform, unit_from_column
+from ._series import _FALSE, _TRUE, Series, _uniform, unit_from_column
 from ._spectrum import Spectrum, amplitude_spectrum, get_window_checked
 
 __all__ = ["OperatingShape", "PerPointSpectra", "PointSpectrum", "operating_deflection_shape",
@@ -257,8 +257,11 @@ def per_point_spectra(points_csv: str | os.PathLike, *, column: str = "dy_px", t
     >>> np.round(ods.amplitude, 3).tolist(), np.round(ods.phase_deg, 1).tolist()
     ([1.0, 1.0], [0.0, 180.0])
     """
+    from ..io._csvfile import read_csv_columns
+
     path = Path(points_csv)
-    header, rows = _read_csv(path)
+    tab = read_csv_columns(path)
+    header = tab.header
     need = ["point", column] + (["frame"] if fs_hz is not None else ["t_s"])
     missing = [c for c in dict.fromkeys(need) if c not in header]
     if missing:
@@ -266,37 +269,34 @@ def per_point_spectra(points_csv: str | os.PathLike, *, column: str = "dy_px", t
         raise OptivibError(f"{path}: no column {what}; available: {', '.join(header)}")
     if fs_hz is not None and not (math.isfinite(fs_hz) and fs_hz > 0):
         raise OptivibError(f"fs_hz {fs_hz!r}: expected a positive frame rate in Hz")
-    i_t = header.index("frame" if fs_hz is not None else "t_s")
-    i_v = header.index(column)
-    i_p = header.index("point")
-    i_valid = header.index("valid") if "valid" in header else None
-    i_tg = header.index("target") if "target" in header else None
-    i_x = header.index("x_px") if "x_px" in header else None
-    i_y = header.index("y_px") if "y_px" in header else None
+    time_col = "frame" if fs_hz is not None else "t_s"
+    has_target = "target" in header
+    flags = [("valid", (_TRUE, _FALSE))] if "valid" in header else []
 
+    rows = np.arange(len(tab))
     if target is not None:
-        if i_tg is None:
+        if not has_target:
             raise OptivibError(f"{path}: no 'target' column, so target {target!r} cannot be selected")
-        names = list(dict.fromkeys(r[i_tg] for _, r in rows))
-        if str(target) not in names:
-            raise OptivibError(f"{path}: no target {target!r}; targets in the file: {', '.join(names)}")
-        rows = [(line, r) for line, r in rows if r[i_tg] == str(target)]
+        by_target = tab.groups("target")
+        if str(target) not in by_target:
+            raise OptivibError(f"{path}: no target {target!r}; targets in the file: {', '.join(by_target)}")
+        rows = by_target[str(target)]
 
-    groups: dict = {}
-    for line, r in rows:
-        key = (r[i_tg] if i_tg is not None else None, r[i_p].strip())
-        groups.setdefault(key, []).append((line, r))
+    tg_of = np.asarray(tab.text("target") if has_target else [None] * len(tab), dtype=object)[rows]
+    pt_of = np.asarray([c.strip() for c in tab.text("point")], dtype=object)[rows]
+    groups = {key: rows[(tg_of == key[0]) & (pt_of == key[1])] for key in dict.fromkeys(zip(tg_of, pt_of))}
     if not groups:
         raise OptivibError(f"{path}: no rows" + (f" for target {target!r}" if target is not None else ""))
 
     points = []
     for (tg, pt), grows in groups.items():
-        t, v, ok = _parse_rows(grows, path, i_t, i_v, i_valid, column)
+        t, v, *valid = tab.checked([(time_col, None), (column, None), *flags], grows)
+        ok = (valid[0] if valid else np.ones(grows.size, bool)) & np.isfinite(v) & np.isfinite(t)
         if fs_hz is not None:
             t = t / fs_hz
         where = f"{path}" + (f" target {tg!r}" if tg is not None else "") + f" point {pt!r}"
-        x_px = _median_position(grows, i_x, ok)
-        y_px = _median_position(grows, i_y, ok)
+        x_px = _median_position(tab, "x_px", grows, ok)
+        y_px = _median_position(tab, "y_px", grows, ok)
         tu, vu, oku, fs, n_filled, resampled = _uniform(t, v, ok, where=where, column=column, resample=resample)
         series = Series(t_s=tu, values=vu, valid=oku, fs_hz=fs, column=column, unit=unit_from_column(column),
                         target=tg, source=str(path), n_interpolated=n_filled, resampled=resampled)
@@ -317,19 +317,13 @@ def per_point_spectra(points_csv: str | os.PathLike, *, column: str = "dy_px", t
                            source=str(path))
 
 
-def _median_position(rows, index: int | None, ok: np.ndarray) -> float:
-    if index is None:
+def _median_position(tab, name: str, rows: np.ndarray, ok: np.ndarray) -> float:
+    """Median of column ``name`` (an image coordinate) over the valid ``rows``; NaN without the column."""
+    if name not in tab.header:
         return float("nan")
-    vals = np.array([_float_or_nan(r[index]) for _, r in rows])
+    vals = tab.floats(name)[rows]
     sel = vals[ok & np.isfinite(vals)]
     return float(np.median(sel)) if sel.size else float("nan")
-
-
-def _float_or_nan(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        return float("nan")
 
 
 def _common_peaks(points, *, n_common, f_min_hz, f_max_hz, min_prominence):

@@ -173,21 +173,22 @@ def load_series(csv_path: str | os.PathLike, column: str = "dy_mm", target: str 
     """
     if resample not in ("linear", "cubic"):
         raise OptivibError(f"resample {resample!r}: expected 'linear' or 'cubic'")
+    from ..io._csvfile import read_csv_columns
+
     path = Path(csv_path)
-    header, rows = _read_csv(path)
+    tab = read_csv_columns(path)
+    header = tab.header
 
     missing = [c for c in ("t_s", column) if c not in header]
     if missing:
         what = " and ".join(repr(c) for c in missing)
         raise OptivibError(f"{path}: no column {what}; available: {', '.join(header)}")
-    i_t = header.index("t_s")
-    i_v = header.index(column)
-    i_valid = header.index("valid") if "valid" in header else None
 
     chosen: str | None = None
+    rows = np.arange(len(tab))
     if "target" in header:
-        i_tg = header.index("target")
-        names = list(dict.fromkeys(r[i_tg] for _, r in rows))
+        groups = tab.groups("target")
+        names = list(groups)
         if target is None:
             if len(names) > 1:
                 raise OptivibError(f"{path}: holds {len(names)} targets ({', '.join(names)}); "
@@ -197,34 +198,17 @@ def load_series(csv_path: str | os.PathLike, column: str = "dy_mm", target: str 
             chosen = str(target)
             if chosen not in names:
                 raise OptivibError(f"{path}: no target {chosen!r}; targets in the file: {', '.join(names)}")
-            rows = [(line, r) for line, r in rows if r[i_tg] == chosen]
+            rows = groups[chosen]
     elif target is not None:
         raise OptivibError(f"{path}: no 'target' column, so target {target!r} cannot be selected")
 
-    t, v, ok = _parse_rows(rows, path, i_t, i_v, i_valid, column)
+    flags = [("valid", (_TRUE, _FALSE))] if "valid" in header else []
+    t, v, *valid = tab.checked([("t_s", None), (column, None), *flags], rows)
+    ok = (valid[0] if valid else np.ones(rows.size, bool)) & np.isfinite(v) & np.isfinite(t)
     where = f"{path}" + (f" target {chosen!r}" if chosen is not None else "")
     t, v, ok, fs_hz, n_filled, resampled = _uniform(t, v, ok, where=where, column=column, resample=resample)
     return Series(t_s=t, values=v, valid=ok, fs_hz=fs_hz, column=column, unit=unit_from_column(column),
                   target=chosen, source=str(path), n_interpolated=n_filled, resampled=bool(resampled))
-
-
-def _parse_rows(rows, path: Path, i_t: int, i_v: int, i_valid: int | None, column: str):
-    """``t``, ``v`` and the validity mask (``valid`` flag and finite value and time) of ``rows``."""
-    n_rows = len(rows)
-    t = np.empty(n_rows)
-    v = np.empty(n_rows)
-    ok = np.ones(n_rows, dtype=bool)
-    for j, (line, r) in enumerate(rows):
-        t[j] = _to_float(r[i_t], path, line, "t_s")
-        v[j] = _to_float(r[i_v], path, line, column)
-        if i_valid is not None:
-            flag = r[i_valid].strip().lower()
-            if flag in _FALSE:
-                ok[j] = False
-            elif flag not in _TRUE:
-                raise OptivibError(f"{path} line {line}: column 'valid' is {r[i_valid]!r}; expected 1 or 0")
-    ok &= np.isfinite(v) & np.isfinite(t)
-    return t, v, ok
 
 
 def _uniform(t: np.ndarray, v: np.ndarray, ok: np.ndarray, *, where: str, column: str, resample: str = "linear"):
@@ -290,18 +274,3 @@ def _uniform(t: np.ndarray, v: np.ndarray, ok: np.ndarray, *, where: str, column
     return t, v, ok, float(fs_hz), n_filled, bool(resampled)
 
 
-def _read_csv(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """Header and ``(line number, fields)`` of the non-blank rows."""
-    from ..io._csvfile import read_csv_rows
-
-    return read_csv_rows(path)
-
-
-def _to_float(text: str, path: Path, line: int, column: str) -> float:
-    s = text.strip()
-    if s == "":
-        return np.nan
-    try:
-        return float(s)
-    except ValueError:
-        raise OptivibError(f"{path} line {line}: column {column!r} is {text!r}, expected a number") from None
