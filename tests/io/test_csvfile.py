@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from optivib._errors import OptivibError
+from optivib.io import _csvfile as csvfile
 from optivib.io._csvfile import read_csv_columns, read_csv_rows, write_csv_table
 
 PLAIN = "t_s,ax,reason\n0.0,1.5,ok\n0.002,-2.25e-3,edge\n0.004,nan,ok\n"
@@ -22,7 +23,18 @@ CASES = {
     "separator row": ("t_s,ax,reason\n0.0,1.5,ok\n,,\n0.002,2,ok\n", False),
     "lone cr": ("t_s,ax,reason\r0.0,1.5,ok\r0.002,2,ok\r", False),
     "text in a number column": ("t_s,ax,reason\n0.0,abc,ok\n0.002,2,ok\n", True),
+    "what float() does not read": ("t_s,ax,reason\n0.0,nan(1),ok\n0.002,1_0,ok\n0.004,Infinity,ok\n", True),
 }
+
+
+@pytest.fixture(params=["pyarrow", "numpy"])
+def backend(request, monkeypatch):
+    """The C parser of the fast path: pyarrow.csv when installed, else numpy.loadtxt (both tested)."""
+    if request.param == "pyarrow":
+        pytest.importorskip("pyarrow")
+    else:
+        monkeypatch.setattr(csvfile, "_pyarrow_csv", lambda: None)
+    return request.param
 
 
 def _write(tmp_path, text, name="t.csv"):
@@ -32,7 +44,7 @@ def _write(tmp_path, text, name="t.csv"):
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_columns_are_the_rows_of_the_precise_reader(tmp_path, case):
+def test_columns_are_the_rows_of_the_precise_reader(tmp_path, case, backend):
     text, fast = CASES[case]
     p = _write(tmp_path, text)
     header, rows = read_csv_rows(p)
@@ -46,13 +58,19 @@ def test_columns_are_the_rows_of_the_precise_reader(tmp_path, case):
     tab.parse(["t_s", "ax"])
     assert np.array_equal(tab.floats("t_s"), [float(r[0]) for _, r in rows])
     cells = [r[1].strip() for _, r in rows]
-    numbers = [float(c) if c and c != "abc" else np.nan for c in cells]
-    assert np.array_equal(tab.floats("ax"), numbers, equal_nan=True)
+    def number(c):
+        try:
+            return float(c) if c else np.nan
+        except ValueError:
+            return None
+
+    assert np.array_equal(tab.floats("ax"), [np.nan if number(c) is None else number(c) for c in cells],
+                          equal_nan=True)
     assert list(tab.blank("ax")) == [c == "" for c in cells]
-    assert list(tab.bad("ax")) == [i for i, c in enumerate(cells) if c == "abc"]
+    assert list(tab.bad("ax")) == [i for i, c in enumerate(cells) if number(c) is None]
 
 
-def test_fast_path_numbers_equal_python_float(tmp_path):
+def test_fast_path_numbers_equal_python_float(tmp_path, backend):
     rng = np.random.default_rng(1)
     x = rng.normal(size=(500, 3)) * 10.0 ** rng.integers(-12, 12, size=(500, 3))
     text = "a,b,c\n" + "".join(f"{float(r[0])!r},{r[1]:.17g},{r[2]:.6e}\n" for r in x)

@@ -161,10 +161,11 @@ class CsvColumns:
     """
 
     def __init__(self, path: Path, header: list[str], header_line: int, line: np.ndarray, n_fields: np.ndarray,
-                 *, text: str | None = None, rows: list[list[str]] | None = None):
+                 *, text: str | None = None, data: bytes | None = None, rows: list[list[str]] | None = None):
         self.path, self.header, self.header_line, self.line, self.n_fields = path, header, header_line, line, n_fields
         self.fast = rows is None
         self._text = text          # fast path: the file's text (\n line ends), for numpy.loadtxt
+        self._data = data          # ... and as UTF-8, for pyarrow.csv
         self._rows = rows          # precise reader: the fields of every row, as wide as the header
         self._lines: list[str] | None = None  # fast path: the data lines, split on demand
         self._floats: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -267,23 +268,68 @@ class CsvColumns:
         todo = [n for n in dict.fromkeys(names) if n not in self._floats]
         if not todo or self._text is None or not len(self):
             return
-        ks = [self._index(n) for n in todo]
         try:
-            block = np.loadtxt(io.StringIO(self._text), delimiter=",", skiprows=1, usecols=ks, comments=None,
-                               dtype=np.float64, ndmin=2)
+            columns = _plain_numbers(self._text, self._data, [self._index(n) for n in todo], len(self.header))
         except ValueError:  # a blank or non-numeric cell in one of them: find which, column by column
             if len(todo) > 1:
                 for n in todo:
                     self.parse([n])
             return
         clean = np.zeros(len(self), bool), np.empty(0, np.intp)
-        self._floats.update((n, (v, *clean)) for n, v in zip(todo, np.array(block.T)))
+        self._floats.update((n, (v, *clean)) for n, v in zip(todo, columns))
 
     def _converted(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self.parse([name])
         if name not in self._floats:
             self._floats[name] = _cells_to_floats(self.text(name))
         return self._floats[name]
+
+
+def _pyarrow_csv():
+    """:mod:`pyarrow.csv` if pyarrow is installed (``optivib[parquet]``), else None."""
+    try:
+        import pyarrow.csv
+    except ImportError:
+        return None
+    return pyarrow.csv
+
+
+def _plain_numbers(text: str, data: bytes, ks: list[int], width: int) -> list[np.ndarray]:
+    """Columns ``ks`` of a plain CSV text (:func:`_fast_split`; ``data``: as UTF-8) as float64, parsed in C.
+
+    By :mod:`pyarrow.csv` (multi-threaded) when it is installed, else by
+    :func:`numpy.loadtxt`; both parse exactly what :func:`float` parses (correctly
+    rounded), except that pyarrow also reads ``nan(...)``, so its NaN cells are checked.
+
+    Raises
+    ------
+    ValueError
+        When a cell of one of the columns is blank or not a number.
+    """
+    pc = _pyarrow_csv()
+    if pc is None:
+        return list(np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, usecols=ks, comments=None,
+                               dtype=np.float64, ndmin=2).T.copy())
+    import pyarrow as pa
+
+    names = [f"c{k}" for k in range(width)]
+    try:
+        table = pc.read_csv(pa.py_buffer(data),
+                            read_options=pc.ReadOptions(skip_rows=1, column_names=names),
+                            convert_options=pc.ConvertOptions(
+                                include_columns=[names[k] for k in ks], column_types={names[k]: pa.float64() for k in ks},
+                                null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False))
+    except pa.ArrowInvalid as exc:
+        raise ValueError(str(exc)) from None
+    columns = [table.column(names[k]).to_numpy() for k in ks]
+    lines = None
+    for k, v in zip(ks, columns):
+        nan_rows = np.flatnonzero(np.isnan(v))
+        if nan_rows.size:
+            lines = text.split("\n")[1:] if lines is None else lines
+            for i in nan_rows:
+                float(lines[i].split(",")[k])  # a ValueError for what float() does not read
+    return columns
 
 
 def _cells_to_floats(cells: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -380,8 +426,8 @@ def read_csv_columns(path: str | os.PathLike, *, what: str = "", text: str | Non
     _check_ragged(ragged)
     fast = _fast_split(path, text, comment)
     if fast is not None:
-        header, n, fast_text = fast
-        return CsvColumns(path, header, 1, np.arange(2, n + 2), np.full(n, len(header)), text=fast_text)
+        header, n, fast_text, data = fast
+        return CsvColumns(path, header, 1, np.arange(2, n + 2), np.full(n, len(header)), text=fast_text, data=data)
     header_line, header, numbered = _read_rows(path, what, text, comment, ragged)
     width = len(header)
     n_fields = np.array([len(r) for _, r in numbered], dtype=np.intp)
@@ -394,8 +440,9 @@ def _blank(line: str) -> bool:
     return not line.replace(",", "").strip()
 
 
-def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list[str], int, str] | None:
-    """``(header, number of data rows, text)`` of a plain CSV file, or None (leave it to the precise reader).
+def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list[str], int, str, bytes] | None:
+    """``(header, number of data rows, text, its UTF-8 bytes)`` of a plain CSV file, or None (leave it to the
+    precise reader).
 
     Plain: UTF-8, no quote character, no NUL byte, no carriage return but in CRLF line
     ends, no blank row (nor a blank first line), no ``comment`` character, every row as
@@ -420,7 +467,7 @@ def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         return None
-    head, _, _ = text.partition("\n")
+    head = text[:text.find("\n")] if "\n" in text else text
     tail = text[text.rfind("\n") + 1:]
     if _blank(head) or (tail and _blank(tail)) or _BLANK_ROW.search(text):
         return None
@@ -434,7 +481,7 @@ def _fast_split(path: Path, text: str | None, comment: str | None) -> tuple[list
     commas = np.diff(np.searchsorted(np.flatnonzero(buf == ord(",")), ends), prepend=0)
     if np.any(commas != head.count(",")):
         return None
-    return [h.strip() for h in head.split(",")], int(ends.size - 1), text
+    return [h.strip() for h in head.split(",")], int(ends.size - 1), text, data
 
 
 #: rows formatted per write by :func:`write_csv_table`
