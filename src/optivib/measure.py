@@ -16,7 +16,7 @@ import numpy as np
 
 from ._errors import OptivibError
 
-__all__ = ["MeasureResult", "measure_video"]
+__all__ = ["MeasureResult", "make_tracker", "measure_video"]
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,7 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     from .io import ensure_output_dir, open_video
     from .io._video import is_lossy
     from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
-    from .track import track_checkerboard, track_circles, track_features
+    from .track import run_trackers
 
     t0 = time.perf_counter()
     if target_type not in ("checkerboard", "circle", "features", "points"):
@@ -138,33 +138,10 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     if lossy:
         log.warning("%s: %s video is lossy; the reported sigma covers image noise only, not the "
                     "compression error (typically 0.01-0.03 px at camera quality)", name, video.codec)
-    if target_type == "checkerboard":
-        nm = target_name if isinstance(target_name, str) else (list(target_name) or ["marker"])[0]
-        tracks_list = [track_checkerboard(video, board_size, roi=roi, name=nm, source_name=name,
-                                          progress=progress, **(tracker_options or {}))]
-    elif target_type in ("features", "points"):
-        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
-        opts = dict(feature_options or {})
-        if target_type == "points":
-            rois = None
-        else:
-            opts.pop("points_xy", None)
-        opts.setdefault("group", target_type == "features" and rois is None)
-        names = None
-        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
-            names = [target_name] if isinstance(target_name, str) else (list(target_name) or None)
-        if names is not None and opts["group"]:
-            raise OptivibError("--name: grouped features are named g1, g2, ..., static (give --roi or "
-                               "--no-group to name targets)")
-        tracks_list = track_features(video, rois=rois, names=names, source_name=name, progress=progress, **opts)
-    else:
-        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
-        names = None
-        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
-            names = [target_name] if isinstance(target_name, str) else list(target_name)
-            names = names or None
-        tracks_list = track_circles(video, rois=rois, names=names, source_name=name, progress=progress,
-                                    **(circle_options or {}))
+    tracker = make_tracker(target_type, board_size=board_size, roi=roi, target_name=target_name,
+                           circle_options=circle_options, feature_options=feature_options,
+                           tracker_options=tracker_options, source_name=name)
+    tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress)[0]
     stability = None
     if station is not None:
         tracks_list, stability = _apply_station(tracks_list, station, station_options or {})
@@ -274,3 +251,48 @@ def _apply_station(tracks_list, station, options: dict):
               "frames_turned": int(st.turned.sum()), "frames_tilted": int(st.tilted.sum()),
               "frames_outside_log": int((~st.covered).sum()), **{k: v for k, v in options.items()}}
     return out, record
+
+
+def make_tracker(target_type: str, *, board_size: tuple[int, int] | None = None, roi=None,
+                 target_name: str | Sequence[str] = "marker", circle_options: dict | None = None,
+                 feature_options: dict | None = None, tracker_options: dict | None = None,
+                 source_name: str = "video"):
+    """The :class:`~optivib.track.FrameTracker` that :func:`measure_video` runs for these options.
+
+    The same options as :func:`measure_video`'s; a tracker takes frames one at a time
+    (:func:`optivib.track.run_trackers` over a file, or a live source frame by frame).
+
+    Raises
+    ------
+    OptivibError
+        Unknown ``target_type``, or options that do not fit it.
+    """
+    from .track import CheckerboardTracker, CircleTracker, FeatureTracker
+
+    if target_type not in ("checkerboard", "circle", "features", "points"):
+        raise OptivibError(f"--target {target_type!r}: expected checkerboard, circle, features or points")
+    if target_type == "checkerboard":
+        nm = target_name if isinstance(target_name, str) else (list(target_name) or ["marker"])[0]
+        return CheckerboardTracker(board_size, roi=roi, name=nm, source_name=source_name, **(tracker_options or {}))
+    elif target_type in ("features", "points"):
+        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
+        opts = dict(feature_options or {})
+        if target_type == "points":
+            rois = None
+        else:
+            opts.pop("points_xy", None)
+        opts.setdefault("group", target_type == "features" and rois is None)
+        names = None
+        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
+            names = [target_name] if isinstance(target_name, str) else (list(target_name) or None)
+        if names is not None and opts["group"]:
+            raise OptivibError("--name: grouped features are named g1, g2, ..., static (give --roi or "
+                               "--no-group to name targets)")
+        return FeatureTracker(rois=rois, names=names, source_name=source_name, **opts)
+    else:
+        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
+        names = None
+        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
+            names = [target_name] if isinstance(target_name, str) else list(target_name)
+            names = names or None
+        return CircleTracker(rois=rois, names=names, source_name=source_name, **(circle_options or {}))

@@ -59,12 +59,12 @@ from scipy import ndimage
 from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
-from ._frames import first_frame, first_frames, truncation
+from ._pipeline import FrameTracker, run_trackers
 from ._register import PhaseCache, WindowSet, gaussian_radius, register_windows
 from ._result import Reason, Tracks
 from ._spline import sample_windows, spline_coefficients
 
-__all__ = ["track_checkerboard"]
+__all__ = ["CheckerboardTracker", "track_checkerboard"]
 
 log = logging.getLogger(__name__)
 
@@ -549,6 +549,171 @@ class _NoiseReference:
                        point_sigma=np.where(pv, res.point_sigma, np.nan))
 
 
+class CheckerboardTracker(FrameTracker):
+    """A checkerboard marker, frame by frame (:class:`~optivib.track._pipeline.FrameTracker`); see
+    :func:`track_checkerboard` for the method and the parameters."""
+
+    def __init__(self, board_size: tuple[int, int], *, roi=None, name: str = "marker", n_template_frames: int = 30,
+                 fb_threshold_px: float = 0.5, min_ncc: float = 0.9, max_residual_ratio: float = 3.0,
+                 lk_window_px: int | None = None, reacquire_every: int = 1,
+                 prefilter_sigma_px: float | str = "auto", source_name: str = "video"):
+        self.board_size, self.roi, self.name = tuple(board_size), roi, name
+        self.n_tpl = max(int(n_template_frames), 1)
+        self.warmup_frames = self.n_tpl
+        self.fb_threshold_px, self.min_ncc, self.max_residual_ratio = fb_threshold_px, min_ncc, max_residual_ratio
+        self.lk_window_px, self.reacquire_every = lk_window_px, max(int(reacquire_every), 1)
+        self.prefilter_sigma_px, self.source_name = prefilter_sigma_px, source_name
+        self.frames: list[int] = []
+        self.times: list[float] = []
+        self.results: list[_FrameResult] = []
+
+    def start(self, frames) -> None:
+        self.t_start = time.perf_counter()
+        board_size, roi, source_name = self.board_size, self.roi, self.source_name
+        first = frames[0]
+        img0 = np.asarray(first.image)
+        det = find_checkerboard(img0, board_size, roi=roi, harris=True)
+        if not det:
+            where = f" inside --roi {','.join(str(int(v)) for v in roi)}" if roi is not None else ""
+            raise OptivibError(f"{source_name}: no checkerboard with {board_size[0]}x{board_size[1]} inner corners "
+                               f"found in frame {first.index}{where} (check --board: inner corners, not squares)")
+        tr = self.tr = _Tracker(img0, det.xy_px, fb_threshold_px=self.fb_threshold_px, min_ncc=self.min_ncc,
+                                lk_window_px=self.lk_window_px, prefilter_sigma_px=self.prefilter_sigma_px)
+        self.reference_frame = int(first.index)
+        zero = np.zeros(2)
+        # -- warm-up: register the first frames to frame 0, average them into the template, redo them
+        crop_margin = int(np.ceil(4 * tr.square_px)) + tr.lk_margin
+        bx0, by0, bx1, by1 = tr.lk_box
+        H, W = img0.shape
+        cx0, cy0 = max(bx0 - crop_margin, 0), max(by0 - crop_margin, 0)
+        cx1, cy1 = min(bx1 + crop_margin, W), min(by1 + crop_margin, H)
+        org = np.array([cx0, cy0], dtype=np.float64)
+        crops = [(f.index, f.t_s, np.asarray(f.image)[cy0:cy1, cx0:cx1].copy()) for f in frames]
+        count = 1
+        if len(crops) > 1:
+            acc = tr.Tf.copy()
+            p_prev = zero
+            for i, t, im in crops[1:]:
+                res = tr.process(im, org, p_prev)
+                if res.valid:
+                    p_prev = res.target_p
+                    back = tr.resample_back(im, org, res)
+                    if back is not None:
+                        acc += back
+                        count += 1
+            tr._set_template(acc / count, filtered=True)
+            log.debug("reference template: %d of %d frames averaged", count, len(crops))
+        self.count = count
+        lo, hi = np.percentile(tr.Tf, [1, 99])
+        self.noise = _NoiseReference(tr.n, self.max_residual_ratio, floor=0.01 * float(hi - lo))
+        # for the prediction: the best estimates of the last two frames (None where not located) and of the
+        # last located frame (kept apart, so a long loss costs nothing per frame)
+        self.recent: deque = deque([None, None], maxlen=2)
+        self.last_located = zero
+        self.prev_crop = None
+        warm = []
+        p_prev = zero
+        for i, t, im in crops:
+            res = tr.process(im, org, p_prev)
+            res.duplicate = self._is_duplicate(im, org)
+            self.noise.add(res)
+            if res.valid:
+                p_prev = res.target_p
+            warm.append((i, t, res))
+        for i, t, res in warm:
+            self._record(i, t, res)
+        self.lost = not self.results[-1].located
+        self.attempts = 0
+
+    def _predict(self) -> np.ndarray:
+        recent = self.recent
+        if recent[0] is not None and recent[1] is not None:
+            return 2 * recent[1] - recent[0]  # constant velocity
+        return self.last_located
+
+    def _record(self, index, t_s, res) -> None:
+        res = self.noise.check(res)
+        self.frames.append(int(index))
+        self.times.append(float(t_s))
+        self.results.append(res)
+        p = res.raw_p if res.located and np.all(np.isfinite(res.raw_p)) else None
+        self.recent.append(p)
+        if p is not None:
+            self.last_located = p
+
+    def _is_duplicate(self, im, o) -> bool:
+        """The marker region is bit-identical to the previous frame's (a codec's skipped frame)."""
+        tr = self.tr
+        x0, y0 = int(tr.t_org[0] - o[0]), int(tr.t_org[1] - o[1])
+        h, w = tr.t_shape
+        crop = im[max(y0, 0):max(y0 + h, 0), max(x0, 0):max(x0 + w, 0)]
+        dup = self.prev_crop is not None and self.prev_crop.shape == crop.shape and np.array_equal(self.prev_crop, crop)
+        self.prev_crop = crop.copy()
+        return dup
+
+    def step(self, fr) -> None:
+        tr, n = self.tr, self.tr.n
+        im = np.asarray(fr.image)
+        full_org = np.zeros(2)
+        p_pred = self._predict()
+        res = None
+        if self.lost:
+            self.attempts += 1
+            every = self.reacquire_every
+            if (self.attempts - 1) % every == 0:
+                full = (self.attempts // every) % 4 == 3
+                guess = tr.reacquire(im, self.board_size, p_pred, full)
+                if guess is not None:
+                    res = tr.process(im, full_org, guess)
+                    if res.located:
+                        log.info("%s: marker re-acquired at frame %d", self.source_name, fr.index)
+            if res is None or not res.located:
+                res = _lost(n, Reason.NOT_ACQUIRED)
+        else:
+            res = tr.process(im, full_org, p_pred, fast=self.results[-1].valid)
+        res.duplicate = self._is_duplicate(im, full_org)
+        self.noise.add(res)
+        self.lost = not res.located
+        if self.lost:
+            self.attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else self.attempts
+        self._record(fr.index, fr.t_s, res)
+
+    def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
+        tr, results, roi = self.tr, self.results, self.roi
+        elapsed = time.perf_counter() - self.t_start
+        settings = dict(method="checkerboard", board_size=list(self.board_size),
+                        roi=None if roi is None else list(roi), n_template_frames=self.n_tpl,
+                        template_frames_averaged=self.count, fb_threshold_px=self.fb_threshold_px,
+                        min_ncc=self.min_ncc, max_residual_ratio=self.max_residual_ratio, lk_window_px=tr.lk_win[0],
+                        lk_levels=tr.lk_levels, point_window_px=2 * tr.half + 1,
+                        target_window_px=list(tr.target_win[::-1]), interpolant="quintic B-spline",
+                        template_margins_px=list(tr.margins_px),
+                        target_window_xywh_px=[int(tr.t_org[0]) + _PAD, int(tr.t_org[1]) + _PAD,
+                                               int(tr.target_win[1]), int(tr.target_win[0])],
+                        prefilter_sigma_px=tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
+                        reference_frame=self.reference_frame, elapsed_s=elapsed)
+        return [Tracks(
+            target=self.name,
+            frame=np.array(self.frames, dtype=np.int64),
+            t_s=np.array(self.times, dtype=np.float64),
+            point_ref_xy_px=tr.corners0.copy(),
+            point_dxy_px=np.array([r.point_p for r in results]),
+            point_sigma_px=np.array([r.point_sigma for r in results]),
+            point_valid=np.array([r.point_reason == Reason.OK for r in results]),
+            point_reason=np.array([r.point_reason for r in results], dtype=np.int8),
+            target_ref_xy_px=tr.corners0.mean(axis=0),
+            target_dxy_px=np.array([r.target_p for r in results]),
+            target_cov_px2=np.array([r.target_cov for r in results]),
+            target_valid=np.array([r.valid for r in results]),
+            target_reason=np.array([r.target_reason for r in results], dtype=np.int8),
+            board_size=self.board_size,
+            square_px=tr.square_px,
+            truncated=truncated,
+            truncation_message=message,
+            settings=settings,
+        )]
+
+
 def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None, name: str = "marker",
                        n_template_frames: int = 30, fb_threshold_px: float = 0.5, min_ncc: float = 0.9,
                        max_residual_ratio: float = 3.0, lk_window_px: int | None = None,
@@ -608,157 +773,9 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
     fraction of a pixel across its extent is tracked, but with a model error
     that shows up as a larger residual and sigma.
     """
-    t_start = time.perf_counter()
-    it, first, img0, total = first_frame(video, source_name)
-    det = find_checkerboard(img0, board_size, roi=roi, harris=True)
-    if not det:
-        where = f" inside --roi {','.join(str(int(v)) for v in roi)}" if roi is not None else ""
-        raise OptivibError(f"{source_name}: no checkerboard with {board_size[0]}x{board_size[1]} inner corners "
-                           f"found in frame {first.index}{where} (check --board: inner corners, not squares)")
-    tr = _Tracker(img0, det.xy_px, fb_threshold_px=fb_threshold_px, min_ncc=min_ncc, lk_window_px=lk_window_px,
-                  prefilter_sigma_px=prefilter_sigma_px)
-    n = tr.n
-    frames: list[int] = []
-    times: list[float] = []
-    results: list[_FrameResult] = []
-    zero = np.zeros(2)
-
-    # -- warm-up: register the first frames to frame 0, average them into the template, redo them
-    n_tpl = max(int(n_template_frames), 1)
-    buf = first_frames(first, img0, it, n_tpl)
-    crop_margin = int(np.ceil(4 * tr.square_px)) + tr.lk_margin
-    bx0, by0, bx1, by1 = tr.lk_box
-    H, W = img0.shape
-    cx0, cy0 = max(bx0 - crop_margin, 0), max(by0 - crop_margin, 0)
-    cx1, cy1 = min(bx1 + crop_margin, W), min(by1 + crop_margin, H)
-    org = np.array([cx0, cy0], dtype=np.float64)
-    crops = [(i, t, im[cy0:cy1, cx0:cx1].copy()) for i, t, im in buf]
-    del buf
-    if len(crops) > 1:
-        acc = tr.Tf.copy()
-        count = 1
-        p_prev = zero
-        for i, t, im in crops[1:]:
-            res = tr.process(im, org, p_prev)
-            if res.valid:
-                p_prev = res.target_p
-                back = tr.resample_back(im, org, res)
-                if back is not None:
-                    acc += back
-                    count += 1
-        tr._set_template(acc / count, filtered=True)
-        log.debug("reference template: %d of %d frames averaged", count, len(crops))
-    else:
-        count = 1
-    lo, hi = np.percentile(tr.Tf, [1, 99])
-    noise = _NoiseReference(n, max_residual_ratio, floor=0.01 * float(hi - lo))
-    # for the prediction: the best estimates of the last two frames (None where not located) and of the
-    # last located frame (kept apart, so a long loss costs nothing per frame)
-    recent: deque = deque([None, None], maxlen=2)
-    last_located: list = [zero]
-
-    def predict() -> np.ndarray:
-        if recent[0] is not None and recent[1] is not None:
-            return 2 * recent[1] - recent[0]  # constant velocity
-        return last_located[0]
-
-    def record(index, t_s, res):
-        res = noise.check(res)
-        frames.append(int(index))
-        times.append(float(t_s))
-        results.append(res)
-        p = res.raw_p if res.located and np.all(np.isfinite(res.raw_p)) else None
-        recent.append(p)
-        if p is not None:
-            last_located[0] = p
-        if progress is not None:
-            progress(len(frames), total)
-
-    prev_crop: list = [None]
-
-    def is_duplicate(im, o) -> bool:
-        """The marker region is bit-identical to the previous frame's (a codec's skipped frame)."""
-        x0, y0 = int(tr.t_org[0] - o[0]), int(tr.t_org[1] - o[1])
-        h, w = tr.t_shape
-        crop = im[max(y0, 0):max(y0 + h, 0), max(x0, 0):max(x0 + w, 0)]
-        dup = (prev_crop[0] is not None and prev_crop[0].shape == crop.shape
-               and np.array_equal(prev_crop[0], crop))
-        prev_crop[0] = crop.copy()
-        return dup
-
-    warm = []
-    p_prev = zero
-    for i, t, im in crops:
-        res = tr.process(im, org, p_prev)
-        res.duplicate = is_duplicate(im, org)
-        noise.add(res)
-        if res.valid:
-            p_prev = res.target_p
-        warm.append((i, t, res))
-    for i, t, res in warm:
-        record(i, t, res)
-    del crops, warm
-
-    # -- stream the rest
-    lost = not results[-1].located
-    attempts = 0
-    full_org = zero
-    for fr in it:
-        im = np.asarray(fr.image)
-        if im.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
-        p_pred = predict()
-        res = None
-        if lost:
-            attempts += 1
-            if (attempts - 1) % max(int(reacquire_every), 1) == 0:
-                full = (attempts // max(int(reacquire_every), 1)) % 4 == 3
-                guess = tr.reacquire(im, board_size, p_pred, full)
-                if guess is not None:
-                    res = tr.process(im, full_org, guess)
-                    if res.located:
-                        log.info("%s: marker re-acquired at frame %d", source_name, fr.index)
-            if res is None or not res.located:
-                res = _lost(n, Reason.NOT_ACQUIRED)
-        else:
-            res = tr.process(im, full_org, p_pred, fast=results[-1].valid)
-        res.duplicate = is_duplicate(im, full_org)
-        noise.add(res)
-        lost = not res.located
-        if lost:
-            attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else attempts
-        record(fr.index, fr.t_s, res)
-
-    truncated, msg = truncation(video)
-    elapsed = time.perf_counter() - t_start
-    settings = dict(method="checkerboard", board_size=list(board_size), roi=None if roi is None else list(roi),
-                    n_template_frames=n_tpl, template_frames_averaged=count, fb_threshold_px=fb_threshold_px,
-                    min_ncc=min_ncc, max_residual_ratio=max_residual_ratio, lk_window_px=tr.lk_win[0],
-                    lk_levels=tr.lk_levels, point_window_px=2 * tr.half + 1,
-                    target_window_px=list(tr.target_win[::-1]), interpolant="quintic B-spline",
-                    template_margins_px=list(tr.margins_px),
-                    target_window_xywh_px=[int(tr.t_org[0]) + _PAD, int(tr.t_org[1]) + _PAD,
-                                           int(tr.target_win[1]), int(tr.target_win[0])],
-                    prefilter_sigma_px=tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
-                    reference_frame=int(first.index), elapsed_s=elapsed)
-    tp = np.array([r.target_p for r in results])
-    return Tracks(
-        target=name,
-        frame=np.array(frames, dtype=np.int64),
-        t_s=np.array(times, dtype=np.float64),
-        point_ref_xy_px=tr.corners0.copy(),
-        point_dxy_px=np.array([r.point_p for r in results]),
-        point_sigma_px=np.array([r.point_sigma for r in results]),
-        point_valid=np.array([r.point_reason == Reason.OK for r in results]),
-        point_reason=np.array([r.point_reason for r in results], dtype=np.int8),
-        target_ref_xy_px=tr.corners0.mean(axis=0),
-        target_dxy_px=tp,
-        target_cov_px2=np.array([r.target_cov for r in results]),
-        target_valid=np.array([r.valid for r in results]),
-        target_reason=np.array([r.target_reason for r in results], dtype=np.int8),
-        board_size=tuple(board_size),
-        square_px=tr.square_px,
-        truncated=truncated,
-        truncation_message=msg,
-        settings=settings,
-    )
+    tracker = CheckerboardTracker(board_size, roi=roi, name=name, n_template_frames=n_template_frames,
+                                  fb_threshold_px=fb_threshold_px, min_ncc=min_ncc,
+                                  max_residual_ratio=max_residual_ratio, lk_window_px=lk_window_px,
+                                  reacquire_every=reacquire_every, prefilter_sigma_px=prefilter_sigma_px,
+                                  source_name=source_name)
+    return run_trackers(video, [tracker], source_name=source_name, progress=progress)[0][0]

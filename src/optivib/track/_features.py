@@ -42,12 +42,12 @@ import numpy as np
 
 from .._errors import OptivibError
 from ..detect._checkerboard import uint8_mapping
-from ._frames import first_frame, first_frames, truncation
+from ._pipeline import FrameTracker, run_trackers
 from ._register import PhaseCache, RegistrationResult, WindowSet, register_windows
 from ._result import Reason, Tracks
 from ._spline import SUPPORT_HI, SUPPORT_LO, sample_windows, spline_coefficients
 
-__all__ = ["track_features", "group_points", "PointGroups"]
+__all__ = ["FeatureTracker", "track_features", "group_points", "PointGroups"]
 
 logger = logging.getLogger(__name__)
 
@@ -802,6 +802,166 @@ def _drift_free_fraction(R: np.ndarray, ref_frame: np.ndarray) -> list:
     return [None if k == 0 else float(v) for k, v in zip(m, f)]
 
 
+class FeatureTracker(FrameTracker):
+    """Natural features or given points, frame by frame (:class:`~optivib.track._pipeline.FrameTracker`); see
+    :func:`track_features` for the method and the parameters."""
+
+    def __init__(self, *, rois: Sequence | None = None, points_xy=None, max_points: int = 50,
+                 quality_level: float = 0.01, min_distance_px: float = 10, window_px: int = 21,
+                 fb_threshold_px: float = 0.5, group: bool = True, group_threshold: float = 0.5,
+                 n_template_frames: int = 10, prefilter_sigma_px: float = 0.0, residual_gate: float = 1.5,
+                 names: Sequence[str] | None = None, source_name: str = "video"):
+        S = int(window_px)
+        if S < 5 or S % 2 == 0:
+            raise OptivibError(f"--window {window_px}: expected an odd window side >= 5 px")
+        if int(max_points) < 1:
+            raise OptivibError(f"--max-points {max_points}: expected at least 1")
+        if not 0 < float(quality_level) < 1:
+            raise OptivibError(f"--quality-level {quality_level}: expected a fraction in (0, 1)")
+        if not float(min_distance_px) >= 0:
+            raise OptivibError(f"--min-distance {min_distance_px}: expected a distance >= 0 px")
+        if names and group:
+            raise OptivibError("names: grouped targets are named g1, g2, ..., static (pass group=False to name them)")
+        if not float(residual_gate) >= 0:
+            raise OptivibError(f"--residual-gate {residual_gate}: expected a ratio > 1, or 0 (no reference update)")
+        self.rois, self.points_xy, self.max_points = rois, points_xy, max_points
+        self.quality_level, self.min_distance_px, self.S = quality_level, min_distance_px, S
+        self.fb_threshold_px, self.group, self.group_threshold = fb_threshold_px, group, group_threshold
+        self.n_tpl = max(int(n_template_frames), 1)
+        self.warmup_frames = self.n_tpl
+        self.prefilter_sigma_px, self.residual_gate = float(prefilter_sigma_px), float(residual_gate)
+        self.names, self.source_name = names, source_name
+        self.frames, self.times, self.Ps, self.COVs, self.Rs, self.RES, self.REF = [], [], [], [], [], [], []
+
+    def start(self, frames) -> None:
+        self.t_start = time.perf_counter()
+        S, source_name, points_xy = self.S, self.source_name, self.points_xy
+        first = frames[0]
+        img0 = np.asarray(first.image)
+        H, W = img0.shape
+        half = S // 2
+        to8 = uint8_mapping(img0)
+        if points_xy is not None:
+            pts = np.atleast_2d(np.asarray(points_xy, float))
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0 or not np.all(np.isfinite(pts)):
+                raise OptivibError("--at: expected points X,Y[;X,Y...] in px")
+            centres = np.rint(pts).astype(np.int64)
+            m = half + _PAD + _EDGE_PX
+            for (x, y), (cx, cy) in zip(pts, centres):
+                if not (m <= cx < W - m and m <= cy < H - m):
+                    raise OptivibError(f"{source_name}: point {x:g},{y:g}: its {S}x{S} window is not inside the "
+                                       f"{W}x{H} frame (keep {m} px from the border)")
+            snr = _texture_snr(img0, centres, half, _noise_sigma(img0))
+            for (x, y), s_ in zip(pts, snr):
+                if s_ < _MIN_TEXTURE_SNR:
+                    raise OptivibError(f"{source_name}: point {x:g},{y:g}: no trackable features in its {S}x{S} "
+                                       f"window (no texture above the noise)")
+            self.ref = pts.copy()
+            self.owner = list(range(len(pts)))
+        else:
+            centres, self.owner = _detect(img0, to8, self.rois, self.max_points, self.quality_level,
+                                          self.min_distance_px, half, source_name)
+            self.ref = centres.astype(np.float64)
+        n = len(centres)
+        tr = self.tr = _Tracker(img0, centres, S, self.fb_threshold_px, self.prefilter_sigma_px, self.residual_gate)
+        self.reference_frame = int(first.index)
+        # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
+        self.count = np.ones(n)
+        if len(frames) > 1:
+            acc = tr.tpl.patches_from(img0)
+            pred = np.zeros((n, 2))
+            first_res = np.full(n, np.nan)  # residual of the first frame registered to frame 0: noise of two frames
+            for fr in frames[1:]:
+                im = np.asarray(fr.image)
+                out = tr.process(im, pred, int(fr.index), update=False)
+                ok = out.reason == Reason.OK
+                pred = np.where(ok[:, None], out.p, pred)
+                first_res = np.where(np.isnan(first_res) & ok, out.residual, first_res)
+                # a frame whose window no longer matches frame 0 as well (the part rotates, deforms) would blur
+                # the template: only frames registered within the noise are averaged
+                ok &= ~(out.residual > _TEMPLATE_RESIDUAL_RATIO * first_res)
+                back, used = _resample_back(im, tr.tpl, out.p, out.gain, out.offset, ok)
+                acc[used] += back[used]
+                self.count += used
+            tr.set_templates(acc / self.count[:, None, None])
+            tr.gain[:] = 1.0
+            tr.offset[:] = 0.0
+        self.last = np.zeros((n, 2))   # last located estimate
+        self.vel = np.zeros((n, 2))    # its velocity, px/frame (from two consecutive located frames)
+        self.age = np.zeros(n)         # frames since it was located
+        self.prev_ok = np.zeros(n, bool)
+        for fr in frames:
+            self.step(fr)
+
+    def step(self, fr) -> None:
+        pred = self.last + self.vel * (self.age + 1)[:, None]  # constant velocity, also through a loss (out_of_frame)
+        out = self.tr.process(np.asarray(fr.image), pred, int(fr.index))
+        self.frames.append(int(fr.index))
+        self.times.append(float(fr.t_s))
+        self.Ps.append(out.p)
+        self.COVs.append(out.cov)
+        self.Rs.append(out.reason)
+        self.RES.append(out.residual)
+        self.REF.append(out.ref_frame)
+        located = np.all(np.isfinite(out.raw), axis=1)
+        self.vel = np.where((located & self.prev_ok)[:, None], out.raw - self.last, self.vel)
+        self.last = np.where(located[:, None], out.raw, self.last)
+        self.age = np.where(located, 0, self.age + 1)
+        self.prev_ok = located
+
+    def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
+        tr, ref, count, group = self.tr, self.ref, self.count, self.group
+        rois, points_xy, names = self.rois, self.points_xy, self.names
+        msg = message
+        P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
+        frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
+        settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
+                        points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
+                        quality_level=float(self.quality_level), min_distance_px=float(self.min_distance_px),
+                        window_px=self.S, fb_threshold_px=float(self.fb_threshold_px), group=bool(group),
+                        group_threshold=float(self.group_threshold), n_template_frames=self.n_tpl,
+                        template_frames_averaged=[int(c) for c in count],
+                        prefilter_sigma_px=self.prefilter_sigma_px, interpolant="quintic B-spline",
+                        reference_frame=self.reference_frame, n_points_total=len(ref),
+                        residual_gate=self.residual_gate, reference_updates=[int(v) for v in tr.n_updates],
+                        repeated_frames=int(tr.n_repeats), drift_free_fraction=_drift_free_fraction(R, np.array(self.REF)),
+                        elapsed_s=time.perf_counter() - self.t_start)
+        if tr.n_repeats > 0.1 * len(self.frames):
+            logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
+                           "distinct pictures per second; a repeated frame is not a new measurement, and its "
+                           "time stamp is not when its picture was taken", self.source_name, tr.n_repeats, len(self.frames),
+                           (len(self.frames) - tr.n_repeats) / max(times_a[-1] - times_a[0], 1e-12))
+        sig = np.sqrt(np.trace(COV, axis1=2, axis2=3) / 2.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            level = np.nanmedian(np.where(R == Reason.OK, np.array(self.RES, float), np.nan), axis=0)
+        # a template averaged from k frames leaves residual noise sqrt(1 + 1/k) times the frame's: make it comparable
+        level = level / np.sqrt(1.0 + 1.0 / count)
+        # the residual of a clean window is the image noise: the lower decile over the points is that floor
+        res_ratio = level / np.nanpercentile(level, 10) if np.isfinite(level).any() else level
+        settings["residual_ratio"] = [float(v) for v in res_ratio]
+        if group:
+            g = group_points(np.where((R == Reason.OK)[..., None], P, np.nan), sig, threshold=self.group_threshold,
+                             residual_ratio=res_ratio, xy_px=ref)
+            labels, members = g.names, g.members
+            settings["energy_px2"] = g.energy_px2.tolist()
+        else:
+            owner = np.asarray(self.owner)
+            members = [np.flatnonzero(owner == k) for k in np.unique(owner)]
+            if points_xy is not None:
+                labels = [f"p{k + 1}" for k in range(len(members))]
+            elif rois is not None:
+                labels = [f"roi{k + 1}" for k in range(len(members))]
+            else:
+                labels = ["features"]
+            if names:
+                if len(names) != len(members):
+                    raise OptivibError(f"--name given {len(names)} times for {len(members)} targets")
+                labels = list(names)
+        return [_target_tracks(nm, idx, frames_a, times_a, ref, P, COV, R, truncated, msg, settings)
+                for nm, idx in zip(labels, members)]
+
+
 def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=None, max_points: int = 50,
                    quality_level: float = 0.01, min_distance_px: float = 10, window_px: int = 21,
                    fb_threshold_px: float = 0.5, group: bool = True, group_threshold: float = 0.5,
@@ -860,148 +1020,9 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
     OptivibError
         No frames, no trackable feature (in the frame or an ROI), bad points or settings.
     """
-    t_start = time.perf_counter()
-    S = int(window_px)
-    if S < 5 or S % 2 == 0:
-        raise OptivibError(f"--window {window_px}: expected an odd window side >= 5 px")
-    if int(max_points) < 1:
-        raise OptivibError(f"--max-points {max_points}: expected at least 1")
-    if not 0 < float(quality_level) < 1:
-        raise OptivibError(f"--quality-level {quality_level}: expected a fraction in (0, 1)")
-    if not float(min_distance_px) >= 0:
-        raise OptivibError(f"--min-distance {min_distance_px}: expected a distance >= 0 px")
-    if names and group:
-        raise OptivibError("names: grouped targets are named g1, g2, ..., static (pass group=False to name them)")
-    it, first, img0, total = first_frame(video, source_name)
-    H, W = img0.shape
-    half = S // 2
-    to8 = uint8_mapping(img0)
-    if points_xy is not None:
-        pts = np.atleast_2d(np.asarray(points_xy, float))
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0 or not np.all(np.isfinite(pts)):
-            raise OptivibError("--at: expected points X,Y[;X,Y...] in px")
-        centres = np.rint(pts).astype(np.int64)
-        m = half + _PAD + _EDGE_PX
-        for (x, y), (cx, cy) in zip(pts, centres):
-            if not (m <= cx < W - m and m <= cy < H - m):
-                raise OptivibError(f"{source_name}: point {x:g},{y:g}: its {S}x{S} window is not inside the "
-                                   f"{W}x{H} frame (keep {m} px from the border)")
-        snr = _texture_snr(img0, centres, half, _noise_sigma(img0))
-        for (x, y), s in zip(pts, snr):
-            if s < _MIN_TEXTURE_SNR:
-                raise OptivibError(f"{source_name}: point {x:g},{y:g}: no trackable features in its {S}x{S} "
-                                   f"window (no texture above the noise)")
-        ref = pts.copy()
-        owner = list(range(len(pts)))
-    else:
-        centres, owner = _detect(img0, to8, rois, max_points, quality_level, min_distance_px, half, source_name)
-        ref = centres.astype(np.float64)
-    n = len(centres)
-    if not float(residual_gate) >= 0:
-        raise OptivibError(f"--residual-gate {residual_gate}: expected a ratio > 1, or 0 (no reference update)")
-    tr = _Tracker(img0, centres, S, fb_threshold_px, float(prefilter_sigma_px), float(residual_gate))
-
-    # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
-    n_tpl = max(int(n_template_frames), 1)
-    buf = first_frames(first, img0, it, n_tpl)
-    count = np.ones(n)
-    if len(buf) > 1:
-        acc = tr.tpl.patches_from(img0)
-        pred = np.zeros((n, 2))
-        first_res = np.full(n, np.nan)  # residual of the first frame registered to frame 0: noise of two frames
-        for index, _, im in buf[1:]:
-            out = tr.process(im, pred, int(index), update=False)
-            ok = out.reason == Reason.OK
-            pred = np.where(ok[:, None], out.p, pred)
-            first_res = np.where(np.isnan(first_res) & ok, out.residual, first_res)
-            # a frame whose window no longer matches frame 0 as well (the part rotates, deforms) would blur
-            # the template: only frames registered within the noise are averaged
-            ok &= ~(out.residual > _TEMPLATE_RESIDUAL_RATIO * first_res)
-            back, used = _resample_back(im, tr.tpl, out.p, out.gain, out.offset, ok)
-            acc[used] += back[used]
-            count += used
-        tr.set_templates(acc / count[:, None, None])
-        tr.gain[:] = 1.0
-        tr.offset[:] = 0.0
-
-    frames, times, Ps, COVs, Rs, RES, REF = [], [], [], [], [], [], []
-    last = np.zeros((n, 2))   # last located estimate
-    vel = np.zeros((n, 2))    # its velocity, px/frame (from two consecutive located frames)
-    age = np.zeros(n)         # frames since it was located
-    prev_ok = np.zeros(n, bool)
-
-    def step(index, t_s, im):
-        nonlocal last, vel, age, prev_ok
-        pred = last + vel * (age + 1)[:, None]  # constant velocity, also through a loss (out_of_frame)
-        out = tr.process(im, pred, int(index))
-        frames.append(int(index))
-        times.append(float(t_s))
-        Ps.append(out.p)
-        COVs.append(out.cov)
-        Rs.append(out.reason)
-        RES.append(out.residual)
-        REF.append(out.ref_frame)
-        located = np.all(np.isfinite(out.raw), axis=1)
-        vel = np.where((located & prev_ok)[:, None], out.raw - last, vel)
-        last = np.where(located[:, None], out.raw, last)
-        age = np.where(located, 0, age + 1)
-        prev_ok = located
-        if progress is not None:
-            progress(len(frames), total)
-
-    for index, t_s, im in buf:
-        step(index, t_s, im)
-    del buf
-    for fr in it:
-        im = np.asarray(fr.image)
-        if im.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
-        step(fr.index, fr.t_s, im)
-
-    truncated, msg = truncation(video)
-    P, COV, R = np.array(Ps), np.array(COVs), np.array(Rs, dtype=np.int64)
-    frames_a, times_a = np.array(frames, np.int64), np.array(times, np.float64)
-    settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
-                    points_xy=None if points_xy is None else ref.tolist(), max_points=int(max_points),
-                    quality_level=float(quality_level), min_distance_px=float(min_distance_px), window_px=S,
-                    fb_threshold_px=float(fb_threshold_px), group=bool(group), group_threshold=float(group_threshold),
-                    n_template_frames=n_tpl, template_frames_averaged=[int(c) for c in count],
-                    prefilter_sigma_px=float(prefilter_sigma_px), interpolant="quintic B-spline",
-                    reference_frame=int(first.index), n_points_total=n, residual_gate=float(residual_gate),
-                    reference_updates=[int(v) for v in tr.n_updates], repeated_frames=int(tr.n_repeats),
-                    drift_free_fraction=_drift_free_fraction(R, np.array(REF)),
-                    elapsed_s=time.perf_counter() - t_start)
-    if tr.n_repeats > 0.1 * len(frames):
-        logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
-                       "distinct pictures per second; a repeated frame is not a new measurement, and its "
-                       "time stamp is not when its picture was taken", source_name, tr.n_repeats, len(frames),
-                       (len(frames) - tr.n_repeats) / max(times_a[-1] - times_a[0], 1e-12))
-    sig = np.sqrt(np.trace(COV, axis1=2, axis2=3) / 2.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        level = np.nanmedian(np.where(R == Reason.OK, np.array(RES, float), np.nan), axis=0)
-    # a template averaged from k frames leaves residual noise sqrt(1 + 1/k) times the frame's: make it comparable
-    level = level / np.sqrt(1.0 + 1.0 / count)
-    # the residual of a clean window is the image noise: the lower decile over the points is that floor
-    res_ratio = level / np.nanpercentile(level, 10) if np.isfinite(level).any() else level
-    settings["residual_ratio"] = [float(v) for v in res_ratio]
-    if group:
-        g = group_points(np.where((R == Reason.OK)[..., None], P, np.nan), sig, threshold=group_threshold,
-                         residual_ratio=res_ratio, xy_px=ref)
-        labels, members = g.names, g.members
-        settings["energy_px2"] = g.energy_px2.tolist()
-    else:
-        owner = np.asarray(owner)
-        members = [np.flatnonzero(owner == k) for k in np.unique(owner)]
-        if points_xy is not None:
-            labels = [f"p{k + 1}" for k in range(len(members))]
-        elif rois is not None:
-            labels = [f"roi{k + 1}" for k in range(len(members))]
-        else:
-            labels = ["features"]
-        if names:
-            if len(names) != len(members):
-                raise OptivibError(f"--name given {len(names)} times for {len(members)} targets")
-            labels = list(names)
-    return [_target_tracks(nm, idx, frames_a, times_a, ref, P, COV, R, truncated, msg, settings)
-            for nm, idx in zip(labels, members)]
+    tracker = FeatureTracker(rois=rois, points_xy=points_xy, max_points=max_points, quality_level=quality_level,
+                             min_distance_px=min_distance_px, window_px=window_px, fb_threshold_px=fb_threshold_px,
+                             group=group, group_threshold=group_threshold, n_template_frames=n_template_frames,
+                             prefilter_sigma_px=prefilter_sigma_px, residual_gate=residual_gate, names=names,
+                             source_name=source_name)
+    return run_trackers(video, [tracker], source_name=source_name, progress=progress)[0]

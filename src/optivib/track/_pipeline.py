@@ -1,0 +1,108 @@
+"""One frame pipeline for every tracker: frames decoded once, each handed to every tracker in order.
+
+A tracker is a :class:`FrameTracker`: built with its settings, then
+
+1. :meth:`~FrameTracker.start` with the first ``warmup_frames`` frames (at least one): it finds its
+   target(s) in the first frame (or raises :class:`~optivib.OptivibError`), builds its reference
+   from all of them and records them;
+2. :meth:`~FrameTracker.step` for every later frame, in order;
+3. :meth:`~FrameTracker.finish`: its :class:`~optivib.track.Tracks`.
+
+:func:`run_trackers` drives one or several trackers over one pass of a source (with
+:func:`optivib.io.open_video`'s ``prefetch`` the decoding runs in its own thread, overlapping the
+tracking), checks the frames' shapes, reports progress and whether the source was cut.  A live
+source calls the same three methods as its frames arrive.  The per-frame work that every window of
+a tracker needs (the 8-bit image and its LK crop, the low-passed region, the template's Jacobians
+per sub-pixel phase, :class:`optivib.track._register.PhaseCache`) is done once per frame inside
+the tracker and shared by all its targets and points.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from .._errors import OptivibError
+from ._frames import first_frame, first_frames, truncation
+from ._result import Tracks
+
+__all__ = ["FrameTracker", "run_trackers"]
+
+
+class FrameTracker(abc.ABC):
+    """A tracker that takes a recording one frame at a time (see the module docstring)."""
+
+    #: frames :meth:`start` takes (template averaging); fewer when the recording is shorter
+    warmup_frames: int = 1
+
+    @abc.abstractmethod
+    def start(self, frames: Sequence) -> None:
+        """Acquire on ``frames[0]``, build the reference from ``frames`` and record them.
+
+        Raises
+        ------
+        OptivibError
+            The target is not found, or the settings do not fit the first frame.
+        """
+
+    @abc.abstractmethod
+    def step(self, frame) -> None:
+        """Record one later frame (an :class:`optivib.io.Frame` with a grey image of the first one's shape)."""
+
+    @abc.abstractmethod
+    def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
+        """The tracks recorded so far, one per target (``truncated``: the source was cut, and why)."""
+
+
+def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
+                 progress: Callable[[int, int | None], None] | None = None) -> list[list[Tracks]]:
+    """Run ``trackers`` over one pass of ``video``; each tracker's :meth:`~FrameTracker.finish`, in order.
+
+    Parameters
+    ----------
+    video : iterable of :class:`optivib.io.Frame`
+        Streamed once; memory does not grow with its length.
+    trackers : sequence of FrameTracker
+    source_name : str
+        Name of the input used in error messages.
+    progress : callable, optional
+        ``progress(frames_done, frames_total_or_None)``.
+
+    Raises
+    ------
+    OptivibError
+        No frames, a first image that is not grey, a frame whose shape differs from the first one's,
+        or what a tracker's :meth:`~FrameTracker.start` raises.
+    """
+    from ..io import Frame
+
+    it, first, img0, total = first_frame(video, source_name)
+    n_warm = max(max(int(tr.warmup_frames), 1) for tr in trackers)
+    buf = [Frame(index=int(i), t_s=float(t), image=im) for i, t, im in first_frames(first, img0, it, n_warm)]
+    for fr in buf[1:]:
+        if fr.image.shape != img0.shape:
+            raise OptivibError(f"{source_name}: frame {fr.index} has shape {fr.image.shape}, expected {img0.shape}")
+    for tr in trackers:
+        k = min(max(int(tr.warmup_frames), 1), len(buf))
+        tr.start(buf[:k])
+        for fr in buf[k:]:
+            tr.step(fr)
+    done = len(buf)
+    del buf
+    if progress is not None:
+        progress(done, total)
+    for fr in it:
+        im = np.asarray(fr.image)
+        if im.shape != img0.shape:
+            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
+        if im is not fr.image:
+            fr = Frame(index=fr.index, t_s=fr.t_s, image=im)
+        for tr in trackers:
+            tr.step(fr)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    truncated, msg = truncation(video)
+    return [tr.finish(truncated, msg) for tr in trackers]
