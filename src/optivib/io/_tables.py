@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
+from ._csvfile import write_csv_table
 
 __all__ = ["POINTS_COLUMNS", "TARGETS_COLUMNS", "write_points_csv", "write_targets_csv", "write_run_json", "versions", "to_jsonable",
            "reason_name", "package_versions"]
@@ -32,38 +32,36 @@ def reason_name(code: int) -> str:
     return Reason(int(code)).name.lower()
 
 
-def _f(v: float, fmt: str = "{:.6f}") -> str:
-    return "nan" if not math.isfinite(v) else fmt.format(v)
-
-
-def _g(v: float) -> str:
-    return "nan" if not math.isfinite(v) else f"{v:.6g}"
-
-
 def write_points_csv(path: str | os.PathLike, tracks_list, displacements=None) -> None:
     """One row per frame and point.  ``displacements`` (same order as ``tracks_list``) adds mm columns."""
     displacements = displacements or [None] * len(tracks_list)
     with_mm = any(d is not None for d in displacements)
     header = list(POINTS_COLUMNS) + (["dx_mm", "dy_mm", "sigma_mm"] if with_mm else [])
+    names = np.array([r.name.lower() for r in _reasons()], dtype=object)
+    parts = []
+    for tr, disp in zip(tracks_list, displacements):
+        nf, npt = tr.n_frames, tr.n_points
+        xy = tr.point_xy_px.reshape(-1, 2)
+        d = tr.point_dxy_px.reshape(-1, 2)
+        cols = [np.repeat(tr.frame, npt), np.repeat(tr.t_s, npt), [tr.target] * (nf * npt), np.tile(np.arange(npt), nf),
+                xy[:, 0], xy[:, 1], d[:, 0], d[:, 1], tr.point_sigma_px.ravel(), tr.point_valid.ravel(),
+                names[tr.point_reason.ravel().astype(np.int64)]]
+        if with_mm:
+            if disp is None:
+                cols += [np.full(nf * npt, np.nan)] * 3
+            else:
+                dm = disp.point_dxy_mm.reshape(-1, 2)
+                cols += [dm[:, 0], dm[:, 1], disp.point_sigma_mm.ravel()]
+        parts.append(cols)
+    formats = ["%d", "%.9g", "%s", "%d", "%.6f", "%.6f", "%.6f", "%.6f", "%.6g", "%d", "%s"] + \
+        (["%.6f", "%.6f", "%.6g"] if with_mm else [])
     with atomic_write(path) as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
-        for tr, disp in zip(tracks_list, displacements):
-            xy = tr.point_xy_px
-            names = [r.name.lower() for r in _reasons()]
-            for k in range(tr.n_frames):
-                fr, t = int(tr.frame[k]), _f(float(tr.t_s[k]), "{:.9g}")
-                for i in range(tr.n_points):
-                    row = [fr, t, tr.target, i, _f(xy[k, i, 0]), _f(xy[k, i, 1]), _f(tr.point_dxy_px[k, i, 0]),
-                           _f(tr.point_dxy_px[k, i, 1]), _g(tr.point_sigma_px[k, i]),
-                           int(bool(tr.point_valid[k, i])), names[int(tr.point_reason[k, i])]]
-                    if with_mm:
-                        if disp is None:
-                            row += ["nan"] * 3
-                        else:
-                            row += [_f(disp.point_dxy_mm[k, i, 0]), _f(disp.point_dxy_mm[k, i, 1]),
-                                    _g(disp.point_sigma_mm[k, i])]
-                    w.writerow(row)
+        write_csv_table(f, header, _concat(parts, len(header)), formats)
+
+
+def _concat(parts: list, n_columns: int) -> list:
+    """Column ``j`` of every part, one after the other (the rows of several tracks in one table)."""
+    return [np.concatenate([np.asarray(p[j]) for p in parts]) if parts else np.zeros(0) for j in range(n_columns)]
 
 
 def _world_columns(disp) -> list[tuple[str, np.ndarray, str]]:
@@ -109,30 +107,33 @@ def write_targets_csv(path: str | os.PathLike, tracks_list, displacements=None) 
             if name not in extra_names:
                 extra_names.append(name)
     header = list(TARGETS_COLUMNS) + (["dx_mm", "dy_mm", "sigma_mm"] if with_mm else []) + extra_names
+    names = np.array([r.name.lower() for r in _reasons()], dtype=object)
+    kinds: dict[str, str] = {}
+    parts = []
+    for tr, disp in zip(tracks_list, displacements):
+        nf = tr.n_frames
+        xy = tr.target_xy_px
+        valid = tr.target_valid & (True if disp is None else disp.target_valid)
+        cols = [tr.frame, tr.t_s, [tr.target] * nf, xy[:, 0], xy[:, 1], tr.target_dxy_px[:, 0],
+                tr.target_dxy_px[:, 1], tr.target_sigma_px, valid, names[tr.target_reason.astype(np.int64)]]
+        if with_mm:
+            if disp is None:
+                cols += [np.full(nf, np.nan)] * 3
+            else:
+                cols += [disp.target_dxy_mm[:, 0], disp.target_dxy_mm[:, 1], disp.target_sigma_mm]
+        wc = {name: (arr, kind) for name, arr, kind in _track_columns(tr) + _world_columns(disp)}
+        for name in extra_names:
+            if name in wc:
+                cols.append(wc[name][0])
+                kinds[name] = wc[name][1]
+            else:
+                cols.append(np.full(nf, np.nan))
+        parts.append(cols)
+    formats = ["%d", "%.9g", "%s", "%.6f", "%.6f", "%.6f", "%.6f", "%.6g", "%d", "%s"] + \
+        (["%.6f", "%.6f", "%.6g"] if with_mm else []) + \
+        ["%.6f" if kinds.get(name, "f") == "f" else "%.6g" for name in extra_names]
     with atomic_write(path) as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
-        for tr, disp in zip(tracks_list, displacements):
-            xy = tr.target_xy_px
-            sig = tr.target_sigma_px
-            wc = {name: (arr, kind) for name, arr, kind in _track_columns(tr) + _world_columns(disp)}
-            for k in range(tr.n_frames):
-                row = [int(tr.frame[k]), _f(float(tr.t_s[k]), "{:.9g}"), tr.target, _f(xy[k, 0]), _f(xy[k, 1]),
-                       _f(tr.target_dxy_px[k, 0]), _f(tr.target_dxy_px[k, 1]), _g(sig[k]),
-                       int(bool(tr.target_valid[k]) and (disp is None or bool(disp.target_valid[k]))),
-                       reason_name(tr.target_reason[k])]
-                if with_mm:
-                    if disp is None:
-                        row += ["nan"] * 3
-                    else:
-                        row += [_f(disp.target_dxy_mm[k, 0]), _f(disp.target_dxy_mm[k, 1]), _g(disp.target_sigma_mm[k])]
-                for name in extra_names:
-                    if name in wc:
-                        arr, kind = wc[name]
-                        row.append(_f(arr[k]) if kind == "f" else _g(arr[k]))
-                    else:
-                        row.append("nan")
-                w.writerow(row)
+        write_csv_table(f, header, _concat(parts, len(header)), formats)
 
 
 def to_jsonable(v):
