@@ -524,8 +524,8 @@ def write_csv_table(f, header: Sequence[str], columns: Sequence, formats: Sequen
         else:
             x = np.asarray(col, dtype=np.float64)
             finite = np.isfinite(x)
-            if finite.all():
-                cells.append(x.tolist())
+            if finite.all() or missing == "nan":  # printf writes NaN as nan
+                cells.append(np.where(finite, x, np.nan).tolist())
             else:  # formatted here, the missing ones replaced
                 cells.append([spec % v if ok else missing for v, ok in zip(x.tolist(), finite.tolist())])
                 formats[i] = "%s"
