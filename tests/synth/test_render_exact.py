@@ -8,10 +8,11 @@ quiet zone), and the blur by numerical quadrature of the Gaussian.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy import integrate
-from scipy.stats import norm
 
 from optivib.synth import CheckerboardTarget, Rectangle, Scene, pixel_profile
 
@@ -152,7 +153,8 @@ def test_integral_is_conserved_under_subpixel_shift(blur):
 
 def _profile_by_quadrature(j: int, a: float, b: float, s: float) -> float:
     """int_{j-1/2}^{j+1/2} int_a^b phi((x - u) / s) / s du dx, by nested adaptive quadrature."""
-    val, _ = integrate.dblquad(lambda u, x: norm.pdf(x - u, scale=s), j - 0.5, j + 0.5, a, b,
+    c = 1.0 / (s * math.sqrt(2.0 * math.pi))  # the Gaussian density in plain floats (scipy.stats' pdf: 50x slower)
+    val, _ = integrate.dblquad(lambda u, x: c * math.exp(-0.5 * ((x - u) / s) ** 2), j - 0.5, j + 0.5, a, b,
                                epsabs=1e-13, epsrel=1e-12)
     return val
 
