@@ -42,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (BENCH_DIR, CACHE_DIR, OtherCpuLoad, format_table, load_average, metadata,  # noqa: E402
                      param_hash, write_json)
+from bench_throughput import optivib_command  # noqa: E402
 
 FS_HZ = 500.0
 COLUMNS = ("t_s", "ax", "ay", "az", "gx", "gy", "gz")
@@ -92,13 +93,6 @@ def read_table(path: Path):
     from optivib.sensors import read_sensor_table
 
     return read_sensor_table(path, channels=["az"], units={"az": "m/s2"}, kind="generic")
-
-
-def optivib_command() -> list[str]:
-    exe = Path(sys.executable).parent / "optivib"
-    if exe.exists():
-        return [str(exe)]
-    return [sys.executable, "-c", "import sys; from optivib.cli.main import main; sys.exit(main())"]
 
 
 def run(cmd: list[str]) -> float:

@@ -1,13 +1,18 @@
-"""Reading the CSV tables optivib and its users write: one reader, one set of one-line errors.
+"""Reading and writing the CSV tables optivib and its users write: one reader, one set of one-line errors.
 
-:func:`read_csv_rows` is the precise reader (the standard library's :mod:`csv`): quoted
-fields, blank rows, short rows, and a one-line :class:`OptivibError` naming the file and
-the line for anything wrong.  :func:`read_csv_columns` gives the same table by column,
-with a fast path for numeric columns: a file without quotes, blank rows or rows of
-another width is split and converted in C by :func:`numpy.loadtxt` (only the columns
-asked for are converted; text columns are split on demand).  Any other file, and any
-file the fast path cannot read, goes through :func:`read_csv_rows`, so its messages
-are the only ones a bad file ever gets.
+:func:`csv_records` is the one place a CSV file is split by the standard library's
+:mod:`csv` (quoted fields, blank and comment rows skipped, file line numbers);
+:func:`read_csv_rows` adds the header and the row-width check, with a one-line
+:class:`OptivibError` naming the file and the line for anything wrong.
+:func:`read_csv_columns` gives the same table by column (:class:`CsvColumns`), with a
+fast path: a plain file (no quotes, blank rows, comment rows or rows of another width)
+is checked with a few vectorised scans and its numeric columns are parsed in C, by
+:mod:`pyarrow.csv` when pyarrow is installed and by :func:`numpy.loadtxt` otherwise,
+only the columns asked for (text columns are split on demand).  Any other file goes
+through :func:`read_csv_rows`, and any cell the C parsers do not read is converted
+cell by cell, so a bad file gets the same messages either way.
+:func:`write_csv_table` writes a table with one printf operation per row, the bytes
+:class:`csv.writer` would write.
 """
 
 from __future__ import annotations
@@ -314,11 +319,11 @@ def _plain_numbers(text: str, data: bytes, ks: list[int], width: int) -> list[np
 
     names = [f"c{k}" for k in range(width)]
     try:
-        table = pc.read_csv(pa.py_buffer(data),
-                            read_options=pc.ReadOptions(skip_rows=1, column_names=names),
-                            convert_options=pc.ConvertOptions(
-                                include_columns=[names[k] for k in ks], column_types={names[k]: pa.float64() for k in ks},
-                                null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False))
+        convert = pc.ConvertOptions(include_columns=[names[k] for k in ks],
+                                    column_types={names[k]: pa.float64() for k in ks}, null_values=[],
+                                    strings_can_be_null=False, quoted_strings_can_be_null=False)
+        table = pc.read_csv(pa.py_buffer(data), read_options=pc.ReadOptions(skip_rows=1, column_names=names),
+                            convert_options=convert)
     except pa.ArrowInvalid as exc:
         raise ValueError(str(exc)) from None
     columns = [table.column(names[k]).to_numpy() for k in ks]

@@ -360,14 +360,15 @@ def read_motive_csv(path, *, body: str | None = None, name: str | None = None, f
         raise OptivibError(f"{path}: no rigid body named {body!r}; expected one of {', '.join(bodies)}")
     rt = md.get("Rotation Type", "Quaternion")
     if rt.lower() != "quaternion":
-        raise OptivibError(f"{path}: line {lines[0]}: Rotation Type {rt!r}; expected 'Quaternion' (re-export from Motive "
-                           f"with quaternion rotations)")
+        raise OptivibError(f"{path}: line {lines[0]}: Rotation Type {rt!r}; expected 'Quaternion' (re-export from "
+                           f"Motive with quaternion rotations)")
     unit = length_unit if length_unit is not None else md.get("Length Units")
     if unit is None:
-        raise OptivibError(f"{path}: line {lines[0]}: no 'Length Units' in the metadata; expected Millimeters or Meters "
-                           f"(pass length_unit=)")
+        raise OptivibError(f"{path}: line {lines[0]}: no 'Length Units' in the metadata; expected Millimeters or "
+                           f"Meters (pass length_unit=)")
     if unit.lower() not in _MOTIVE_UNITS:
-        raise OptivibError(f"{path}: line {lines[0]}: Length Units {unit!r}; expected Millimeters, Centimeters or Meters")
+        raise OptivibError(f"{path}: line {lines[0]}: Length Units {unit!r}; expected Millimeters, Centimeters "
+                           "or Meters")
     scale = _MOTIVE_UNITS[unit.lower()]
 
     cols = {}
