@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,14 +27,15 @@ class SpeckleTarget:
     trajectory: Callable = stationary
     name: str = "plate"
 
-    def rectangles(self, background: float) -> list[Rectangle]:
+    def rectangles(self, background: float) -> tuple[Rectangle, ...]:
         return speckle(self.center_xy_px, self.size_px, self.n_rects, self.seed, plate=True)
 
     def inner_corners_px(self) -> np.ndarray:
         return np.array([self.center_xy_px], float)
 
 
-def speckle(center, size, n, seed, plate=False) -> list[Rectangle]:
+@functools.lru_cache(maxsize=None)  # the renderer asks a target for its rectangles once per frame
+def speckle(center, size, n, seed, plate=False) -> tuple[Rectangle, ...]:
     rng = np.random.default_rng(seed)
     (cx, cy), (w, h) = center, size
     x0, y0 = cx - w / 2, cy - h / 2
@@ -42,7 +44,7 @@ def speckle(center, size, n, seed, plate=False) -> list[Rectangle]:
         sw, sh = rng.uniform(2, 5, 2)
         x, y = rng.uniform(x0, x0 + w - sw), rng.uniform(y0, y0 + h - sh)
         out.append(Rectangle(x, y, x + sw, y + sh, rng.choice([-1.0, 1.0]) * rng.uniform(30, 60)))
-    return out
+    return tuple(out)
 
 
 def wobble(ax, fx, ay, fy, phase=0.4, bias=(0.13, -0.07)):
