@@ -78,6 +78,7 @@ class RegistrationResult:
     converged: np.ndarray    # (n,) bool
     inside: np.ndarray       # (n,) bool: window inside the frame
     n_iter: int
+    window_xy_px: np.ndarray | None = None  # (n, 2) int: frame pixel of each window's top-left sample used
 
 
 def gaussian_radius(sigma_px: float) -> int:
@@ -144,6 +145,22 @@ class PhaseCache:
         self._bytes = 0
         self._last = None
 
+    def copy(self) -> "PhaseCache":
+        """A cache with the same entries (for a copy of the template; the arrays are shared, never written)."""
+        out = PhaseCache(self.cells, self.max_bytes)
+        out._d = {k: list(v) for k, v in self._d.items()}
+        out._bytes = self._bytes
+        return out
+
+    def adopt(self, other: "PhaseCache", x0: np.ndarray, y0: np.ndarray) -> None:
+        """Take ``other``'s entries for the windows ``(x0, y0)`` (their content became ``other``'s)."""
+        self.forget(x0, y0)
+        want = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
+        for k, v in other._d.items():
+            if (k[0], k[1]) in want:
+                self._d[k] = list(v)
+                self._bytes += v[0].nbytes
+
     def forget(self, x0: np.ndarray, y0: np.ndarray) -> None:
         """Drop the entries of the windows with top-left template pixels ``(x0, y0)``."""
         gone = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
@@ -152,6 +169,41 @@ class PhaseCache:
         self._last = None
         if not self._d:
             self._bytes = 0
+
+    def _compute(self, ws: WindowSet, m: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:
+        """Entries of windows ``m`` of ``ws`` at cells ``(cx, cy)`` (one batched sampling)."""
+        K = self.cells
+        V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx / K, ws.y0[m] + cy / K, ws.shape)
+        h, w = ws.shape
+        J1 = np.stack([-Vx, -Vy, V, np.ones_like(V)], axis=1).reshape(m.size, 4, h * w)
+        A1 = (J1 @ J1.transpose(0, 2, 1)).astype(np.float64)
+        try:
+            A1inv = np.linalg.inv(A1)
+        except np.linalg.LinAlgError:
+            A1inv = np.linalg.pinv(A1)
+        for j, (x0, y0, c, d) in enumerate(zip(ws.x0[m].tolist(), ws.y0[m].tolist(), cx.tolist(), cy.tolist())):
+            self._d[(x0, y0, c, d)] = [J1[j], A1inv[j], None]
+            self._bytes += J1[j].nbytes
+
+    def fill(self, ws: WindowSet, max_bytes: int = 64 << 20) -> None:
+        """Compute every phase cell of every window of ``ws`` now, in batches, if they take at most
+        ``max_bytes``: many small windows (features) then never stop for a missing cell.  A window's
+        template offsets stay within ``HOLD_PX`` of its top-left pixel (:mod:`optivib.track._gn`), so
+        ``2 * ceil(HOLD_PX * cells) + 1`` cells per axis cover them."""
+        from ._gn import HOLD_PX
+
+        K = self.cells
+        c = np.arange(-int(np.ceil(HOLD_PX * K)), int(np.ceil(HOLD_PX * K)) + 1)
+        cxy = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
+        n_cells = len(cxy)
+        h, w = ws.shape
+        if ws.n * n_cells * 4 * h * w * ws.C.itemsize > min(max_bytes, self.max_bytes - self._bytes):
+            return
+        win = np.repeat(np.arange(ws.n), n_cells)
+        cells = np.tile(cxy, (ws.n, 1))
+        batch = max(1, (8 << 20) // (4 * (h + 5) * (w + 5) * 8))  # ~8 MB of temporaries per batch
+        for i in range(0, win.size, batch):
+            self._compute(ws, win[i:i + batch], cells[i:i + batch, 0], cells[i:i + batch, 1])
 
     def cell(self, u: np.ndarray, current: np.ndarray | None = None) -> np.ndarray:
         """Phase cell of offsets ``u`` (px): the nearest, or ``current`` where ``u`` is within 0.75 cells
@@ -165,24 +217,13 @@ class PhaseCache:
     def get(self, ws: WindowSet, cx: np.ndarray, cy: np.ndarray, prefilter_sigma_px: float = 0.0):
         """``(J1 (n, 4, P), A1inv (n, 4, 4), B1 (n, 4, 4) or None)`` of the windows at phase cells ``(cx, cy)``
         (:meth:`cell`): the template sampled at ``x0 + cx / cells``, ``y0 + cy / cells``."""
-        K = self.cells
         keys = list(zip(ws.x0.tolist(), ws.y0.tolist(), cx.tolist(), cy.tolist()))
         miss = [k for k in range(len(keys)) if keys[k] not in self._d]
         if miss:
             if self._bytes > self.max_bytes:
                 self.clear()
             m = np.asarray(miss)
-            V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx[m] / K, ws.y0[m] + cy[m] / K, ws.shape)
-            h, w = ws.shape
-            J1 = np.stack([-Vx, -Vy, V, np.ones_like(V)], axis=1).reshape(m.size, 4, h * w)
-            A1 = (J1 @ J1.transpose(0, 2, 1)).astype(np.float64)
-            try:
-                A1inv = np.linalg.inv(A1)
-            except np.linalg.LinAlgError:
-                A1inv = np.linalg.pinv(A1)
-            for j, k in enumerate(miss):
-                self._d[keys[k]] = [J1[j], A1inv[j], None]
-                self._bytes += J1[j].nbytes
+            self._compute(ws, m, cx[m], cy[m])
         entries = [self._d[k] for k in keys]
         last = self._last
         if last is not None and last[0] == keys and (prefilter_sigma_px <= 0 or last[3] is not None):
@@ -249,75 +290,53 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
     :class:`PhaseCache`): no derivative images and no Hessian are computed
     per frame once a window's phase cells have been visited.
     """
+    from . import _gn
+    from ._spline import ORDER, _weight_polynomials
+
     n = ws.n
     h, w = ws.shape
     P = h * w
     cache = PhaseCache() if cache is None else cache
     p = np.broadcast_to(np.asarray(p0_xy_px, dtype=np.float64), (n, 2)).copy()
-    a = np.ones(n) if gain0 is None else np.broadcast_to(np.asarray(gain0, float), (n,)).copy()
-    b = np.zeros(n) if offset0 is None else np.broadcast_to(np.asarray(offset0, float), (n,)).copy()
+    a = np.ones(n) if gain0 is None else np.broadcast_to(np.asarray(gain0, float), (n,)).astype(np.float64)
+    b = np.zeros(n) if offset0 is None else np.broadcast_to(np.asarray(offset0, float), (n,)).astype(np.float64)
     fh, fw = frame.shape
+    ox = np.broadcast_to(np.asarray(ws.origin_xy_px[0], np.float64), (n,)).copy()
+    oy = np.broadcast_to(np.asarray(ws.origin_xy_px[1], np.float64), (n,)).copy()
+    x0, y0 = np.asarray(ws.x0, np.int64), np.asarray(ws.y0, np.int64)
     # frame coordinates of each window's top-left pixel in the reference frame
-    fx0 = ws.origin_xy_px[0] + ws.x0
-    fy0 = ws.origin_xy_px[1] + ws.y0
-    converged = np.zeros(n, bool)
-    inside = np.ones(n, bool)
-    lo_x = lo_y = SUPPORT_LO  # sample positions whose spline support stays inside the coefficients
+    fx0, fy0 = ox + x0, oy + y0
+    lo = SUPPORT_LO  # sample positions whose spline support stays inside the coefficients
     hi_x, hi_y = ws.C.shape[1] - w - SUPPORT_HI, ws.C.shape[0] - h - SUPPORT_HI
-    cur_int = None
-    I = None
-    it = 0
-    scale = np.ones((n, 4))
-    r = np.zeros((n, P), np.float32)
-    model = np.zeros((n, P), np.float32)
-    step = np.zeros((n, 4))
-    cx = cy = None  # phase cells of the Jacobians in use
-    for it in range(1, max_iter + 1):
-        nint = np.rint(p).astype(np.int64)
-        ix = np.rint(fx0).astype(np.int64) + nint[:, 0]
-        iy = np.rint(fy0).astype(np.int64) + nint[:, 1]
-        inside = (ix >= 0) & (iy >= 0) & (ix + w <= fw) & (iy + h <= fh)
-        if not inside.all():
-            ix = np.clip(ix, 0, max(fw - w, 0))
-            iy = np.clip(iy, 0, max(fh - h, 0))
-        key = (ix.tobytes(), iy.tobytes())
-        if key != cur_int:  # the window moved by whole pixels: new image samples
-            I = _gather(frame, ix, iy, ws.shape, 0.0 if prefiltered else prefilter_sigma_px).reshape(n, P)
-            cur_int = key
-        # template sample positions: window pixel (frame ix + j) minus p, in template pixel coordinates
-        sx = ix - ws.origin_xy_px[0] - p[:, 0]
-        sy = iy - ws.origin_xy_px[1] - p[:, 1]
-        bad = (sx < lo_x) | (sy < lo_y) | (sx > hi_x) | (sy > hi_y)
-        inside &= ~bad
-        sx = np.clip(sx, lo_x, hi_x)
-        sy = np.clip(sy, lo_y, hi_y)
-        cx, cy = cache.cell(sx - ws.x0, cx), cache.cell(sy - ws.y0, cy)
+    sigma = 0.0 if prefiltered else prefilter_sigma_px
+    M = _weight_polynomials(ORDER)[0]
+    status = np.zeros(n, np.int64)
+    n_iter = np.zeros(n, np.int64)
+    inside = np.ones(n, bool)
+    rr = np.zeros(n)
+    sums = np.zeros((n, 5))
+    ix = np.clip(np.rint(fx0 + p[:, 0]).astype(np.int64), 0, max(fw - w, 0))  # whole-pixel positions
+    iy = np.clip(np.rint(fy0 + p[:, 1]).astype(np.int64), 0, max(fh - h, 0))
+    I = np.zeros((n, P), np.float32)
+    cx = cy = None
+    need_pixels = np.ones(n, bool)
+    while True:
+        if need_pixels.any():  # the windows that moved by whole pixels: new image samples
+            k = np.flatnonzero(need_pixels)
+            I[k] = _gather(frame, ix[k], iy[k], ws.shape, sigma).reshape(k.size, P)
+        # the phase cells of the template sample positions (window pixel (frame ix + j) minus p)
+        sx = np.clip(ix - ox - p[:, 0], lo, hi_x)
+        sy = np.clip(iy - oy - p[:, 1], lo, hi_y)
+        cx, cy = cache.cell(sx - x0, cx), cache.cell(sy - y0, cy)
         J1, A1inv, _ = cache.get(ws, cx, cy)
-        V = sample_windows(ws.C, sx, sy, ws.shape, derivatives=False).reshape(n, P)
-        model = a[:, None].astype(V.dtype) * V + b[:, None].astype(V.dtype)
-        r = I - model
-        g1 = (J1 @ r[:, :, None])[..., 0].astype(np.float64)
-        scale[:, :2] = a[:, None]
-        delta = (A1inv @ g1[..., None])[..., 0] / scale  # = inv(J J^T) J r with J = diag(a, a, 1, 1) J1
-        step = np.where(converged[:, None], 0.0, delta)
-        p += step[:, :2]
-        a += step[:, 2]
-        b += step[:, 3]
-        converged |= np.abs(delta[:, :2]).max(axis=1) < tol_px
-        if converged.all():
+        status[status >= _gn.NEED_PIXELS] = _gn.RUNNING
+        _gn.iterate(I, ws.C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A1inv, cx, cy,
+                    cache.cells, M, lo, hi_x, hi_y, float(tol_px), int(max_iter), n_iter, status, inside, rr, sums)
+        need_pixels = status == _gn.NEED_PIXELS
+        if not (need_pixels | (status == _gn.NEED_CELL)).any():
             break
-    # the residual above was taken before the last step; when that step still changed the gain or offset
-    # noticeably (a poor photometric start), take it again at the solution, as sigma and the checks need
-    level = np.abs(I).mean(axis=1) + 1.0
-    if np.any((np.abs(step[:, 2]) > 1e-3 * np.abs(a)) | (np.abs(step[:, 3]) > 1e-3 * level)):
-        sx = ix - ws.origin_xy_px[0] - p[:, 0]
-        sy = iy - ws.origin_xy_px[1] - p[:, 1]
-        V = sample_windows(ws.C, np.clip(sx, lo_x, hi_x), np.clip(sy, lo_y, hi_y), ws.shape,
-                           derivatives=False).reshape(n, P)
-        model = a[:, None].astype(V.dtype) * V + b[:, None].astype(V.dtype)
-        r = I - model
+    converged = status == _gn.CONVERGED
     dof = max(P - 4, 1)
-    rr = np.einsum("np,np->n", r, r, dtype=np.float64)
     a_cov = np.where(a != 0, a, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         if prefilter_sigma_px > 0:
@@ -333,8 +352,8 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
         else:
             s2 = rr / dof
             cov = s2[:, None, None] * A1inv[:, :2, :2] / (a_cov ** 2)[:, None, None]
-        Ic = I - I.mean(axis=1, keepdims=True)
-        Mc = model - model.mean(axis=1, keepdims=True)
-        ncc = np.einsum("np,np->n", Ic, Mc) / np.sqrt(np.einsum("np,np->n", Ic, Ic) * np.einsum("np,np->n", Mc, Mc))
+        si, si2, sm, sm2, sim = sums.T
+        ncc = (sim - si * sm / P) / np.sqrt((si2 - si * si / P) * (sm2 - sm * sm / P))
     return RegistrationResult(p_xy_px=p, cov_px2=cov, gain=a, offset=b, residual_sigma=np.sqrt(s2),
-                              ncc=np.nan_to_num(ncc), converged=converged, inside=inside, n_iter=it)
+                              ncc=np.nan_to_num(ncc), converged=converged, inside=inside,
+                              n_iter=int(n_iter.max(initial=0)), window_xy_px=np.stack([ix, iy], axis=1))
