@@ -234,18 +234,23 @@ def test_reference_update_follows_a_rotating_texture():
     ref = upd.point_ref_xy_px
     R = np.stack([np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) for a in th])
     truth = np.einsum("kij,nj->kni", R, ref - c) + c - ref  # th[0] = 0: relative to the reference frame
-    # +-20 deg turns each window's texture by up to 20 deg against the reference frame: on its reference
-    # template alone a point fails the registration in about a tenth of the frames where it is inside
-    # the image; with the reference update it is followed through the turn (corner points turn out of
-    # the image: out_of_frame either way)
+    # +-20 deg turns each window's texture by up to 20 deg against the reference frame; with the reference
+    # update it is followed through the turn (corner points turn out of the image: out_of_frame either way)
     def inside(t):
         return t.point_reason != Reason.OUT_OF_FRAME
 
     assert upd.point_valid[inside(upd)].mean() > 0.99 and sum(upd.settings["reference_updates"]) > 0
-    assert strict.point_valid[inside(strict)].mean() < 0.95
     # a translation-only window cannot follow a rotation exactly: its translation is the displacement of
     # its gradient-weighted centroid, not of its centre (measured ~0.02 px per degree of turn on this
     # texture, and not in sigma).  Bound: 0.03 px/deg at the full 20 deg
     err = upd.point_dxy_px - truth
-    assert np.sqrt(np.nanmean(err[upd.point_valid] ** 2)) < 0.03 * amp
-    assert np.nanmax(np.abs(err[upd.point_valid])) < 0.15 * amp
+    rms, worst = np.sqrt(np.nanmean(err[upd.point_valid] ** 2)), np.nanmax(np.abs(err[upd.point_valid]))
+    assert rms < 0.03 * amp
+    assert worst < 0.15 * amp
+    # on its reference template alone (strictly drift-free, no residual test) a point stays registered
+    # through most of the turn, but against a template that no longer looks like the window: measured
+    # RMS 0.56 px and max 3.0 px against 0.39 / 1.5 px with the update (before the registration kept a
+    # window's pixels on a half-pixel boundary, ~10 % of those samples ended as not converged instead)
+    e0 = strict.point_dxy_px - truth
+    assert np.sqrt(np.nanmean(e0[strict.point_valid] ** 2)) > 1.25 * rms
+    assert np.nanmax(np.abs(e0[strict.point_valid])) > 1.5 * worst

@@ -54,13 +54,11 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from scipy import ndimage
-
 from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
 from ._pipeline import FrameTracker, run_trackers
-from ._register import PhaseCache, WindowSet, gaussian_radius, register_windows
+from ._register import PhaseCache, WindowSet, gaussian_kernel, gaussian_radius, register_windows
 from ._result import Reason, Tracks
 from ._spline import sample_windows, spline_coefficients
 
@@ -319,7 +317,10 @@ class _Tracker:
     def _lowpass(self, a: np.ndarray) -> np.ndarray:
         if self.prefilter <= 0:
             return a
-        return ndimage.gaussian_filter(a, self.prefilter, mode="nearest", truncate=3.0)
+        # the sampled Gaussian of scipy.ndimage.gaussian_filter(truncate=3, mode="nearest"), applied by
+        # OpenCV's separable filter (8x faster on the tracker's crops, equal to 1e-13)
+        k = gaussian_kernel(self.prefilter)
+        return self.cv2.sepFilter2D(np.asarray(a, np.float64), -1, k, k, borderType=self.cv2.BORDER_REPLICATE)
 
     def _set_template(self, T: np.ndarray, filtered: bool = False) -> None:
         """Use ``T`` (raw, or already low-passed with ``self.prefilter``) as the reference template."""

@@ -71,7 +71,7 @@ _FAST_RESIDUAL_RATIO = 1.25
 # the fit floor (the residual against the last valid frame) of a point whose residual is below this fraction
 # of the gate times its last floor is not registered again until _FLOOR_EVERY frames have passed
 _FLOOR_SKIP = 0.8
-_FLOOR_EVERY = 10
+_FLOOR_EVERY = 25
 
 
 def _noise_sigma(img: np.ndarray) -> float:
@@ -162,7 +162,9 @@ class _Template:
         return np.stack([img[int(oy):int(oy) + P, int(ox):int(ox) + P].astype(np.float64)
                          for ox, oy in self.patch_org])
 
-    def set(self, patches: np.ndarray) -> None:
+    def set(self, patches: np.ndarray, fill: bool = False) -> None:
+        """Raw pixel patches (one per window) as the templates; ``fill``: compute all their Jacobians now
+        (:meth:`optivib.track._register.PhaseCache.fill`), for templates used in many frames."""
         from scipy import ndimage
 
         if self.prefilter > 0:
@@ -176,12 +178,14 @@ class _Template:
         origin = np.stack([self.patch_org[:, 0], self.patch_org[:, 1] - self.y_in_mosaic])
         self.ws = WindowSet(self.C, origin, np.full(self.n, _PAD), y0, (self.S, self.S))
         self.cache = PhaseCache()  # the windows' Jacobians per phase cell (register_windows)
+        if fill:
+            self.cache.fill(self.ws)
 
     def copy(self) -> "_Template":
         out = _Template(self.centres, self.S, self.prefilter)
         out.C = self.C.copy()
         out.ws = WindowSet(out.C, self.ws.origin_xy_px, self.ws.x0, self.ws.y0, self.ws.shape)
-        out.cache = PhaseCache()
+        out.cache = self.cache.copy()
         return out
 
     def subset(self, idx: np.ndarray) -> WindowSet:
@@ -208,7 +212,7 @@ class _Template:
         """Windows ``idx`` back to ``other``'s content, in place."""
         for i in idx:
             self.C[self._rows(i)] = other.C[self._rows(i)]
-        self.cache.forget(self.ws.x0[idx], self.ws.y0[idx])
+        self.cache.adopt(other.cache, self.ws.x0[idx], self.ws.y0[idx])
 
 
 def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndarray, offset: np.ndarray,
@@ -315,7 +319,7 @@ class _Tracker:
 
     def set_templates(self, patches: np.ndarray) -> None:
         """Replace the original templates (e.g. by the average of the first frames); forget the history."""
-        self.tpl.set(patches)
+        self.tpl.set(patches, fill=True)
         self.tpl0 = None
         self._reset()
 
