@@ -95,7 +95,7 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     """
     from .calib import CameraModel
     from .geometry import Extrinsics, relative_to_references, to_physical
-    from .io import ensure_output_dir, open_video
+    from .io import decoder_threads_beside_tracking, ensure_output_dir, open_video
     from .io._video import is_lossy
     from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
     from .track import run_trackers
@@ -129,7 +129,9 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
         raise OptivibError("--camera needs --square MM (side of one marker square)")
     video = source
     if isinstance(source, (str, Path, list, tuple)):
-        video = open_video(source, fps_hz=fps_hz, start=start, stop=stop, prefetch=4)
+        # decoded in its own thread, on the cores the tracker leaves free
+        video = open_video(source, fps_hz=fps_hz, start=start, stop=stop, prefetch=4,
+                           decoder_threads=decoder_threads_beside_tracking())
     name = str(getattr(video, "path", source))
     if camera is not None and hasattr(video, "image_shape") and tuple(video.image_shape) != tuple(camera.image_shape):
         raise OptivibError(f"{camera_path}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "

@@ -659,6 +659,19 @@ def test_npy_bad_content(tmp_path):
 # prefetch
 # ---------------------------------------------------------------------------
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_decoder_threads_give_identical_frames(noisy_mp4, threads):
+    ref = [(f.index, f.t_s, f.image.tobytes()) for f in open_video(noisy_mp4)]
+    with open_video(noisy_mp4, prefetch=2, decoder_threads=threads) as src:
+        assert [(f.index, f.t_s, f.image.tobytes()) for f in src] == ref
+    assert wait_no_prefetch_threads()
+
+
+def test_decoder_threads_must_be_positive(noisy_mp4):
+    with pytest.raises(OptivibError, match="decoder_threads"):
+        open_video(noisy_mp4, decoder_threads=0)
+
+
 def test_prefetch_gives_identical_frames(vfr, tiff_folder):
     _, mkv, mp4, _ = vfr
     for source, kw in [(mkv, {}), (mp4, {"start": 3, "stop": 20}), (tiff_folder[0], {"fps_hz": 10.0})]:

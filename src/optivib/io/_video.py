@@ -38,7 +38,8 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["Frame", "VideoSource", "open_video", "IMAGE_SUFFIXES", "natural_sort_key", "is_lossy"]
+__all__ = ["Frame", "VideoSource", "decoder_threads_beside_tracking", "open_video", "IMAGE_SUFFIXES", "natural_sort_key",
+           "is_lossy"]
 
 #: decoders whose streams are always lossless
 _LOSSLESS_CODECS = frozenset({"ffv1", "rawvideo", "png", "apng", "huffyuv", "ffvhuff", "utvideo", "magicyuv",
@@ -159,8 +160,9 @@ class _ContainerBackend(_Backend):
 
     kind = "container"
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, threads: int | None = None):
         self.path = path
+        self.threads = threads
         self._pending: tuple | None = None
         container, stream = self._open()
         self._pending = (container, stream)
@@ -202,7 +204,13 @@ class _ContainerBackend(_Backend):
             stream = streams[0]
             if stream.codec_context is None:
                 raise OptivibError(f"{self.path}: no decoder for the video codec of this file")
-            stream.thread_type = "AUTO"
+            if self.threads is None:
+                stream.thread_type = "AUTO"  # FFmpeg's choice: frame and slice threads, one per core
+            elif self.threads > 1:
+                stream.thread_type = "AUTO"
+                stream.codec_context.thread_count = int(self.threads)
+            else:
+                stream.codec_context.thread_count = 1
         except BaseException:
             container.close()
             raise
@@ -766,7 +774,8 @@ def _list_pattern(pattern: str) -> list[str]:
 
 
 def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_hz: float | None = None,
-               start: int = 0, stop: int | None = None, prefetch: int = 0) -> VideoSource:
+               start: int = 0, stop: int | None = None, prefetch: int = 0,
+               decoder_threads: int | None = None) -> VideoSource:
     """Open a video file, image sequence or ``.npy`` stack as a stream of luma frames.
 
     Parameters
@@ -795,6 +804,11 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
         If > 0, decode in a background thread up to ``prefetch`` frames
         ahead of the consumer (PyAV releases the GIL while decoding).  The
         frames yielded are the same.
+    decoder_threads : int, optional
+        Threads of a container's decoder (``None``: FFmpeg's choice, one per
+        core).  While a tracker computes on one core, a decoder that keeps
+        to the others (:func:`decoder_threads_beside_tracking`) loses less
+        to switching than one that spreads over all of them.
 
     Returns
     -------
@@ -848,7 +862,9 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
             raise OptivibError(f"--fps: expected a positive frame rate in Hz, got {fps_hz!r}")
         fps_hz = float(fps_hz)
 
-    backend = _backend_for(source)
+    if decoder_threads is not None:
+        decoder_threads = _check_int("decoder_threads", decoder_threads, 1)
+    backend = _backend_for(source, decoder_threads)
     if backend.n_total == 0 and backend.kind != "container":
         raise OptivibError(f"{backend.path}: no frames (the stack is empty)")
     if backend.n_total is not None and backend.kind != "container" and start >= backend.n_total:
@@ -857,7 +873,16 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
     return VideoSource(backend, fps_hz=fps_hz, start=start, stop=stop, prefetch=prefetch)
 
 
-def _backend_for(source) -> _Backend:
+def decoder_threads_beside_tracking() -> int:
+    """Decoder threads that leave one core to a tracker: the cores this process may use, less one."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, n - 1)
+
+
+def _backend_for(source, decoder_threads: int | None = None) -> _Backend:
     if isinstance(source, (str, os.PathLike)):
         text = os.fspath(source)
         if isinstance(text, bytes):
@@ -871,12 +896,12 @@ def _backend_for(source) -> _Backend:
                 return _NpyBackend(text)
             if suffix in IMAGE_SUFFIXES:
                 return _ImageBackend(text, [text])
-            return _ContainerBackend(text)
+            return _ContainerBackend(text, decoder_threads)
         if _GLOB_MAGIC.search(text):
             return _ImageBackend(text, _list_pattern(text))
         raise OptivibError(f"{text}: no such file or folder")
     if isinstance(source, bytes):
-        return _backend_for(os.fsdecode(source))
+        return _backend_for(os.fsdecode(source), decoder_threads)
     if isinstance(source, Sequence):
         files = [os.fspath(f) for f in source]
         if not files:
