@@ -442,6 +442,12 @@ def _print_profile(profile: dict, titles: dict) -> None:
         print(format_table(["function", "ncalls", "tottime s", "cumtime s"], prow, align="lrrr"))
 
 
+def _modes(first: list, mem_mode: str, args) -> list:
+    """The timed modes of a case: ``first``, then the in-memory tracker, measure_video and the CLI."""
+    return first + ([] if args.no_memory else [mem_mode]) + ["measure_video (= optivib track)"] + \
+        ([] if args.no_cli else ["optivib -q track (subprocess)"])
+
+
 def _stream_info(path: Path) -> dict:
     try:
         import av
@@ -490,13 +496,8 @@ def run_video_case(case: str, args) -> dict:
           + ")", file=sys.stderr)
     stream_info = _stream_info(path)
 
-    modes = ["decode, prefetch=0", "decode, prefetch=4"]
     mem_mode = f"{tracker} (frames in memory)"
-    if not args.no_memory:
-        modes.append(mem_mode)
-    modes.append("measure_video (= optivib track)")
-    if not args.no_cli:
-        modes.append("optivib -q track (subprocess)")
+    modes = _modes(["decode, prefetch=0", "decode, prefetch=4"], mem_mode, args)
     times: dict[str, list[float]] = {m: [] for m in modes}
     counts: dict[str, int] = {}
     checks: dict[str, dict] = {}
@@ -652,12 +653,7 @@ def run_points_length(args, n_frames: int, pyidi_python: Path | None) -> dict:
 
     peer_mode = "pyidi LucasKanade.get_displacements"
     mem_mode = "track_features (frames in memory)"
-    modes = [peer_mode] if pyidi_python is not None else []
-    if not args.no_memory:
-        modes.append(mem_mode)
-    modes.append("measure_video (= optivib track)")
-    if not args.no_cli:
-        modes.append("optivib -q track (subprocess)")
+    modes = _modes([peer_mode] if pyidi_python is not None else [], mem_mode, args)
     times: dict[str, list[float]] = {m: [] for m in modes}
     counts: dict[str, int] = {}
     checks: dict[str, dict] = {}
