@@ -397,8 +397,8 @@ def test_mp4_cut_before_its_index_is_an_error(tmp_path):
 def test_declared_frame_count_larger_than_decoded_is_truncation(noisy_mp4, monkeypatch):
     real = video_mod._ContainerBackend.__init__
 
-    def init(self, path):
-        real(self, path)
+    def init(self, path, threads=None):
+        real(self, path, threads)
         self.n_declared = 70  # container claims 70 but holds 60
 
     monkeypatch.setattr(video_mod._ContainerBackend, "__init__", init)
