@@ -23,7 +23,7 @@ RUNNING, CONVERGED, EXHAUSTED, NEED_PIXELS, NEED_CELL = 0, 1, 2, 3, 4
 HOLD_PX = 0.6
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _weights(t, M, out):
     """``out[m] = sum_j M[j, m] t^j``: the B-spline weights (:func:`optivib.track._spline.bspline_weights`)."""
     taps = M.shape[1]
@@ -36,7 +36,7 @@ def _weights(t, M, out):
         tj *= t
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V):
     """``V[i * w + j]`` = the spline at ``(sx + j, sy + i)`` (template pixel coordinates)."""
     kx = int(np.floor(sx))
@@ -60,7 +60,7 @@ def _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V):
             V[i * w + j] = s
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, wx, wy, tmp, V, g, rr, sums):
     """Model of window ``k`` at template position ``(sx, sy)``: ``g = J1[k] r``, ``rr[k]``, ``sums[k]``."""
     _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V)
@@ -92,7 +92,7 @@ def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, wx, wy, tmp, V, g, rr, s
     sums[k, 4] = s_im
 
 
-@njit(cache=True, nogil=True)
+@njit(inline="always")
 def _position(q, cur, size, w):
     """Whole-pixel frame position of a window whose exact position is ``q``: ``cur`` while ``q`` stays
     within ``HOLD_PX`` of it (so an estimate on a half-pixel boundary does not switch between two pixel
