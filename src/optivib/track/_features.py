@@ -222,7 +222,7 @@ def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndar
     Only the neighbourhood of each patch is interpolated: its own spline over the patch and a margin of
     ``_SPLINE_MARGIN`` px (the B-spline prefilter's influence decays by 0.43 per pixel, so the values
     equal those of the whole frame's spline to ~1e-6 of the contrast) - the cost does not grow with the
-    frame.
+    frame; when the patches would cover more than the frame, the whole frame's spline is used.
     """
     H, W = img.shape
     P = tpl.P
@@ -235,13 +235,16 @@ def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndar
     if ok.any():
         m = _SPLINE_MARGIN
         L = P + 2 * m + 1
-        kx = np.floor(sx[ok]).astype(np.int64)
-        ky = np.floor(sy[ok]).astype(np.int64)
-        rows = np.clip(ky[:, None] - m + np.arange(L), 0, H - 1)
-        cols = np.clip(kx[:, None] - m + np.arange(L), 0, W - 1)
-        C = spline_coefficients(img[rows[:, :, None], cols[:, None, :]]).reshape(-1, L)
-        k = np.arange(kx.size)
-        V = sample_windows(C, m + sx[ok] - kx, k * L + m + sy[ok] - ky, (P, P), derivatives=False)
+        if ok.sum() * L * L >= img.size:  # many patches on a small frame: one spline of the frame is cheaper
+            V = sample_windows(spline_coefficients(img), sx[ok], sy[ok], (P, P), derivatives=False)
+        else:
+            kx = np.floor(sx[ok]).astype(np.int64)
+            ky = np.floor(sy[ok]).astype(np.int64)
+            rows = np.clip(ky[:, None] - m + np.arange(L), 0, H - 1)
+            cols = np.clip(kx[:, None] - m + np.arange(L), 0, W - 1)
+            C = spline_coefficients(img[rows[:, :, None], cols[:, None, :]]).reshape(-1, L)
+            k = np.arange(kx.size)
+            V = sample_windows(C, m + sx[ok] - kx, k * L + m + sy[ok] - ky, (P, P), derivatives=False)
         out[ok] = (V - offset[ok, None, None]) / gain[ok, None, None]
     return out, ok
 
