@@ -73,12 +73,12 @@ def test_phase_cells_are_computed_once():
     ws = WindowSet(spline_coefficients(T), np.zeros(2), np.array([20]), np.array([20]), (S, S))
     cache = PhaseCache()
     cache.fill(ws)
-    n = len(cache._d)
+    n = len(cache)
     assert n == 169  # 13 x 13 cells of 0.1 px cover the 0.6 px either side of the window's position
     rng = np.random.default_rng(5)
     for d in rng.uniform(-3, 3, (20, 2)):
         register_windows(_shifted(T, *d) + rng.normal(0, 1, (H, W)), ws, d + 0.2, cache=cache)
-    assert len(cache._d) == n  # every later frame found its Jacobians there
+    assert len(cache) == n  # every later frame found its Jacobians there
 
 
 @pytest.mark.parametrize("d", [(0.5, 0.0), (-1.5, 0.5), (0.4999, -2.5001)])

@@ -195,24 +195,13 @@ class _Template:
     def _rows(self, i: int) -> slice:
         return slice(int(self.y_in_mosaic[i]), int(self.y_in_mosaic[i]) + self.P)
 
-    def replace(self, idx: np.ndarray, patches: np.ndarray) -> None:
-        """New content (raw pixel patches, one per index) for windows ``idx``, in place."""
-        from scipy import ndimage
-
-        if self.prefilter > 0:
-            patches = ndimage.gaussian_filter(patches, (0, self.prefilter, self.prefilter), mode="nearest",
-                                              truncate=3.0)
-        if len(idx):
-            C = spline_coefficients(patches)
-            for i, c in zip(idx, C):
-                self.C[self._rows(i)] = c
-            self.cache.forget(self.ws.x0[idx], self.ws.y0[idx])
-
-    def restore(self, idx: np.ndarray, other: "_Template") -> None:
-        """Windows ``idx`` back to ``other``'s content, in place."""
-        for i in idx:
-            self.C[self._rows(i)] = other.C[self._rows(i)]
-        self.cache.adopt(other.cache, self.ws.x0[idx], self.ws.y0[idx])
+    def take(self, idx: np.ndarray, other: "_Template", jdx: np.ndarray | None = None) -> None:
+        """Windows ``idx`` take the content of ``other``'s windows ``jdx`` (default ``idx``), in place:
+        spline coefficients and Jacobians."""
+        jdx = idx if jdx is None else jdx
+        for i, j in zip(idx, jdx):
+            self.C[self._rows(i)] = other.C[other._rows(j)]
+        self.cache.adopt(other.cache, other.ws.x0[jdx], other.ws.y0[jdx], self.ws.x0[idx], self.ws.y0[idx])
 
 
 def _resample_back(img: np.ndarray, tpl: _Template, p: np.ndarray, gain: np.ndarray, offset: np.ndarray,
@@ -456,7 +445,7 @@ class _Tracker:
                 back = (f0 == Reason.OK) & self._fits(r0, floor[k], unknown=False)
                 if back.any():
                     kb = k[back]
-                    self.tpl.restore(kb, self.tpl0)
+                    self.tpl.take(kb, self.tpl0)
                     self.base_cov[kb] = 0.0
                     self.updated_at[kb] = -1
                     _merge(rr, np.searchsorted(good, kb), r0, back)
@@ -559,11 +548,10 @@ class _Tracker:
         done = []
         for f in np.unique(vf[idx]):
             sel = idx[vf[idx] == f]
-            use = np.zeros(self.tpl.n, bool)
-            use[sel] = True
-            patches, ok = _resample_back(self.images[f][0], self.tpl, vp, vg, vo, use)
-            sel = sel[ok[sel]]
-            self.tpl.replace(sel, patches[sel])
+            # that frame's windows, resampled at the points' displacements there: the fit floor's template
+            tpl_f, slot = self._frame_template(int(f))
+            sel = sel[slot[sel] >= 0]
+            self.tpl.take(sel, tpl_f, slot[sel])
             self.base_cov[sel] = vc[sel]
             self.updated_at[sel] = f
             self.n_updates[sel] += 1

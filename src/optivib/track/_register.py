@@ -116,8 +116,8 @@ def _gather(frame: np.ndarray, x: np.ndarray, y: np.ndarray, shape: tuple[int, i
 class PhaseCache:
     """Steepest-descent images and inverse Hessian of a template's windows, per sub-pixel phase cell.
 
-    The template is sampled at ``x0 + u`` with ``|u| <= 0.5`` (the window's whole-pixel position
-    follows the frame), so every registration of a window against the same template needs the
+    The template is sampled at ``x0 + u`` with ``|u| <= HOLD_PX`` (0.6 px: the window's whole-pixel
+    position follows the frame, :mod:`optivib.track._gn`), so every registration of a window against the same template needs the
     Jacobian at one of few phases.  They are computed once per window and cell of ``1 / cells`` px
     and reused in every later iteration and frame (the precomputed-Jacobian counterpart of the
     inverse-compositional algorithm of Baker & Matthews 2004 for a translation, with the template
@@ -136,39 +136,45 @@ class PhaseCache:
     def __init__(self, cells: int = 10, max_bytes: int = 256 << 20):
         self.cells = int(cells)
         self.max_bytes = int(max_bytes)
-        self._d: dict = {}
+        self._w: dict = {}  # (x0, y0) of a window -> {(cx, cy): [J1, A1inv, B1 or None]}
         self._bytes = 0
         self._last = None  # (keys, J1, A1inv, B1) of the last call: iterations that stay in their cells
 
+    def __len__(self) -> int:
+        """Entries (window and phase cell) held."""
+        return sum(len(c) for c in self._w.values())
+
     def clear(self) -> None:
-        self._d.clear()
+        self._w.clear()
         self._bytes = 0
         self._last = None
 
     def copy(self) -> "PhaseCache":
         """A cache with the same entries (for a copy of the template; the arrays are shared, never written)."""
         out = PhaseCache(self.cells, self.max_bytes)
-        out._d = {k: list(v) for k, v in self._d.items()}
+        out._w = {k: {c: list(e) for c, e in cells.items()} for k, cells in self._w.items()}
         out._bytes = self._bytes
         return out
 
-    def adopt(self, other: "PhaseCache", x0: np.ndarray, y0: np.ndarray) -> None:
-        """Take ``other``'s entries for the windows ``(x0, y0)`` (their content became ``other``'s)."""
-        self.forget(x0, y0)
-        want = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
-        for k, v in other._d.items():
-            if (k[0], k[1]) in want:
-                self._d[k] = list(v)
-                self._bytes += v[0].nbytes
+    def adopt(self, other: "PhaseCache", x0, y0, to_x0=None, to_y0=None) -> None:
+        """Windows ``(to_x0, to_y0)`` (default ``(x0, y0)``) take ``other``'s entries of its windows
+        ``(x0, y0)``: their content became that of ``other``'s."""
+        src = list(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
+        dst = src if to_x0 is None else list(zip(np.atleast_1d(to_x0).tolist(), np.atleast_1d(to_y0).tolist()))
+        self.forget([d[0] for d in dst], [d[1] for d in dst])
+        for s_, d_ in zip(src, dst):
+            cells = other._w.get(s_)
+            if cells:
+                self._w[d_] = {c: list(e) for c, e in cells.items()}
+                self._bytes += sum(e[0].nbytes for e in cells.values())
 
-    def forget(self, x0: np.ndarray, y0: np.ndarray) -> None:
+    def forget(self, x0, y0) -> None:
         """Drop the entries of the windows with top-left template pixels ``(x0, y0)``."""
-        gone = set(zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()))
-        for key in [k for k in self._d if (k[0], k[1]) in gone]:
-            self._bytes -= self._d.pop(key)[0].nbytes
+        for key in zip(np.atleast_1d(x0).tolist(), np.atleast_1d(y0).tolist()):
+            cells = self._w.pop(key, None)
+            if cells:
+                self._bytes -= sum(e[0].nbytes for e in cells.values())
         self._last = None
-        if not self._d:
-            self._bytes = 0
 
     def _compute(self, ws: WindowSet, m: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:
         """Entries of windows ``m`` of ``ws`` at cells ``(cx, cy)`` (one batched sampling)."""
@@ -182,7 +188,7 @@ class PhaseCache:
         except np.linalg.LinAlgError:
             A1inv = np.linalg.pinv(A1)
         for j, (x0, y0, c, d) in enumerate(zip(ws.x0[m].tolist(), ws.y0[m].tolist(), cx.tolist(), cy.tolist())):
-            self._d[(x0, y0, c, d)] = [J1[j], A1inv[j], None]
+            self._w.setdefault((x0, y0), {})[(c, d)] = [J1[j], A1inv[j], None]
             self._bytes += J1[j].nbytes
 
     def fill(self, ws: WindowSet, max_bytes: int = 64 << 20) -> None:
@@ -218,13 +224,14 @@ class PhaseCache:
         """``(J1 (n, 4, P), A1inv (n, 4, 4), B1 (n, 4, 4) or None)`` of the windows at phase cells ``(cx, cy)``
         (:meth:`cell`): the template sampled at ``x0 + cx / cells``, ``y0 + cy / cells``."""
         keys = list(zip(ws.x0.tolist(), ws.y0.tolist(), cx.tolist(), cy.tolist()))
-        miss = [k for k in range(len(keys)) if keys[k] not in self._d]
+        w = self._w
+        miss = [k for k, (a, b, c, d) in enumerate(keys) if (c, d) not in w.get((a, b), ())]
         if miss:
             if self._bytes > self.max_bytes:
                 self.clear()
             m = np.asarray(miss)
             self._compute(ws, m, cx[m], cy[m])
-        entries = [self._d[k] for k in keys]
+        entries = [w[(a, b)][(c, d)] for a, b, c, d in keys]
         last = self._last
         if last is not None and last[0] == keys and (prefilter_sigma_px <= 0 or last[3] is not None):
             return last[1], last[2], last[3] if prefilter_sigma_px > 0 else None  # the same cells as before
