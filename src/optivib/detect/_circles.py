@@ -348,11 +348,15 @@ def _invalid(ell: Ellipse, edge, subpixel, reason, fit=None, contrast=np.nan, s=
 
 def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellipse, *, subpixel: bool = True,
                       outlier_px: float = 2.0, max_center_sigma_px: float = 0.1,
-                      bounds: tuple[float, float, float, float] | None = None) -> CircleDetection:
+                      bounds: tuple[float, float, float, float] | None = None, rounds: int = 2) -> CircleDetection:
     """Adjust one target from its border pixels and start ellipse (the steps after the direct fit).
 
     ``bounds`` ``(x0, y0, x1, y1)`` (px, inclusive pixel centres) is the part of the
-    image searched; an ellipse that reaches past it is ``touches_border``.
+    image searched; an ellipse that reaches past it is ``touches_border``.  ``rounds`` of sub-pixel
+    edges and adjustment: the second, from the first's ellipse, changes the centre by ~0.05-0.16 of
+    its sigma (each edge point is found on the true edge whatever the start; the start sets only
+    where along the contour), which is why a tracker, one frame after another, takes one (and a
+    second when the first adjustment did not converge).
     """
     h, w = grey.shape
     bx0, by0, bx1, by1 = bounds if bounds is not None else (0, 0, w - 1, h - 1)
@@ -375,7 +379,10 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
             edge = pts
         else:
             edge = pts
-            for _ in range(2):
+            rounds = max(int(rounds), 1)
+            for k in range(max(rounds, 2)):
+                if k >= rounds and fit.converged:
+                    break  # one round was asked for, and it converged
                 res = subpixel_edges(grey, ell)
                 if res is None:
                     raise EllipseError("no usable grey-value edge around the contour")

@@ -166,7 +166,7 @@ class CircleTracker(FrameTracker):
                         cands.append((c, _shifted(_invalid(e, pts, subpixel, "touches_border"), origin)))
                     continue
                 det = fit_circle_target(crop, pts, e, subpixel=subpixel, max_center_sigma_px=self.max_center_sigma_px,
-                                        bounds=bounds)
+                                        bounds=bounds, rounds=1)
                 det = _shifted(det, origin)
                 cands.append((det.center_xy_px.copy(), det))
         n_t, n_c = len(targets), len(cands)
