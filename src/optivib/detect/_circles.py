@@ -36,7 +36,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from .._errors import OptivibError
 from ._ellipse import Ellipse, EllipseError, EllipseFit, ellipse_distance, fit_ellipse_direct, fit_ellipse_gh
@@ -184,6 +183,8 @@ def _ellipse_point_normal(e: Ellipse, t: np.ndarray):
 
 def _edge_model_fit(vals, d, p0, n_iter=6):
     """Gauss-Newton fit of ``I_in + (I_out - I_in) Phi((d - delta) / s)``; p = (I_in, I_out, s, delta)."""
+    from scipy.special import ndtr  # here, not at import: scipy.special takes 0.2 s to import
+
     p = np.array(p0, dtype=float)
     for _ in range(n_iter):
         i_in, i_out, s, dl = p
@@ -253,6 +254,8 @@ def subpixel_edges(grey: np.ndarray, ellipse: Ellipse, *, spacing_px: float = 1.
         Common edge-spread model.
     None when the band holds no usable edge.
     """
+    from scipy.special import ndtr
+
     h, w = grey.shape
     a, b = float(ellipse.semi_axes_px[0]), float(ellipse.semi_axes_px[1])
     cx, cy = float(ellipse.center_xy_px[0]), float(ellipse.center_xy_px[1])
