@@ -358,8 +358,8 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
     image searched; an ellipse that reaches past it is ``touches_border``.  ``rounds`` of sub-pixel
     edges and adjustment: the second, from the first's ellipse, changes the centre by ~0.05-0.16 of
     its sigma (each edge point is found on the true edge whatever the start; the start sets only
-    where along the contour), which is why a tracker, one frame after another, takes one (and a
-    second when the first adjustment did not converge).
+    where along the contour), which is why a tracker, one frame after another, takes one for discs of
+    10 px and more; with ``rounds=1`` a second round is run when the first adjustment did not converge.
     """
     h, w = grey.shape
     bx0, by0, bx1, by1 = bounds if bounds is not None else (0, 0, w - 1, h - 1)

@@ -56,6 +56,9 @@ def _det_row(det, reason: Reason):
     return det.center_xy_px.copy(), det.center_cov_px2.copy(), ell, sig, reason
 
 
+#: discs at least this large (px) are adjusted in one round per tracked frame (see fit_circle_target)
+_ONE_ROUND_DIAMETER_PX = 10.0
+
 _NAN_ROW = (np.full(2, np.nan), np.full((2, 2), np.nan), np.full(5, np.nan), np.full(5, np.nan))
 
 
@@ -165,8 +168,11 @@ class CircleTracker(FrameTracker):
                     if any(side and edge for side, edge in zip(on_border, at_image)):
                         cands.append((c, _shifted(_invalid(e, pts, subpixel, "touches_border"), origin)))
                     continue
+                # one adjustment round from the direct fit; two for small discs, whose start is relatively
+                # worse (an 18 m replay of 5.6 px discs: frame averages 0.002" -> 0.004" with one)
+                rounds = 1 if 2.0 * min(e.semi_axes_px) >= _ONE_ROUND_DIAMETER_PX else 2
                 det = fit_circle_target(crop, pts, e, subpixel=subpixel, max_center_sigma_px=self.max_center_sigma_px,
-                                        bounds=bounds, rounds=1)
+                                        bounds=bounds, rounds=rounds)
                 det = _shifted(det, origin)
                 cands.append((det.center_xy_px.copy(), det))
         n_t, n_c = len(targets), len(cands)
