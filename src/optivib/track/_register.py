@@ -12,6 +12,10 @@ likelihood estimate for Gaussian noise and reaches the Cramer-Rao bound
 (Lucas & Kanade 1981 in the "forwards-additive" form of Baker & Matthews
 2004, with the roles of template and image exchanged).
 
+The Jacobian ``J`` of a window depends only on its sub-pixel phase: it is computed once per
+window and phase cell of 0.1 px (:class:`PhaseCache`) and reused in every later frame, and the
+iterations run compiled (:mod:`optivib.track._gn`).
+
 The covariance of ``p_w`` is ``s^2 (J^T J)^-1`` (the translation block),
 where ``s^2`` is the residual variance estimated from the same window:
 ``s^2 = sum r^2 / (n_pixels - 4)``.  This is the per-sample uncertainty
