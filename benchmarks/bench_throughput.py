@@ -442,6 +442,14 @@ def _print_profile(profile: dict, titles: dict) -> None:
         print(format_table(["function", "ncalls", "tottime s", "cumtime s"], prow, align="lrrr"))
 
 
+def _timed_series(run) -> tuple[int, float, list]:
+    """``(frames, seconds, series)`` of one tracking call ``run()`` (its tracks as :func:`series`)."""
+    t0 = time.perf_counter()
+    res = series(run())
+    dt = time.perf_counter() - t0
+    return int(max(len(s["frame"]) for s in res)), dt, res
+
+
 def _modes(first: list, mem_mode: str, args) -> list:
     """The timed modes of a case: ``first``, then the in-memory tracker, measure_video and the CLI."""
     return first + ([] if args.no_memory else [mem_mode]) + ["measure_video (= optivib track)"] + \
@@ -520,15 +528,9 @@ def run_video_case(case: str, args) -> dict:
                 if m.startswith("decode"):
                     n, dt = run_decode(path, 0 if "=0" in m else 4)
                 elif m == mem_mode:
-                    t0 = time.perf_counter()
-                    res = series(track_mem(frames_mem))
-                    dt = time.perf_counter() - t0
-                    n = int(max(len(s["frame"]) for s in res))
+                    n, dt, res = _timed_series(lambda: track_mem(frames_mem))
                 elif m.startswith("measure_video"):
-                    t0 = time.perf_counter()
-                    res = series(measure(path, tmp / f"measure{r}"))
-                    dt = time.perf_counter() - t0
-                    n = int(max(len(s["frame"]) for s in res))
+                    n, dt, res = _timed_series(lambda: measure(path, tmp / f"measure{r}"))
                 else:
                     n, dt, res = run_cli(path, tmp / f"cli{r}", cli_extra)
                 if res is not None and m not in checks:
@@ -684,15 +686,9 @@ def run_points_length(args, n_frames: int, pyidi_python: Path | None) -> dict:
                     pyidi_info = pyidi_info or info
                     pyidi_info.setdefault("warmup_s_all", []).append(info["warmup_s"])
                 elif m == mem_mode:
-                    t0 = time.perf_counter()
-                    res = series(track_mem())
-                    dt = time.perf_counter() - t0
-                    n = int(max(len(s["frame"]) for s in res))
+                    n, dt, res = _timed_series(track_mem)
                 elif m.startswith("measure_video"):
-                    t0 = time.perf_counter()
-                    res = series(measure(tmp / f"measure{r}"))
-                    dt = time.perf_counter() - t0
-                    n = int(max(len(s["frame"]) for s in res))
+                    n, dt, res = _timed_series(lambda: measure(tmp / f"measure{r}"))
                 else:
                     n, dt, res = run_cli(path, tmp / f"cli{r}", ["--target", "points", "--at", at, "--fps",
                                                                  f"{p['fps_hz']:g}", "--window", str(POINTS_WINDOW_PX)])
