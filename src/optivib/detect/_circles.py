@@ -355,8 +355,8 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
     """Adjust one target from its border pixels and start ellipse (the steps after the direct fit).
 
     ``bounds`` ``(x0, y0, x1, y1)`` (px, inclusive pixel centres) is the part of the
-    image searched; an ellipse that reaches past it is ``touches_border``.  ``rounds`` of sub-pixel
-    edges and adjustment: the second, from the first's ellipse, changes the centre by ~0.05-0.16 of
+    image searched; an ellipse that reaches past it is ``touches_border``.  ``rounds`` (1 or 2) of
+    sub-pixel edges and adjustment: the second, from the first's ellipse, changes the centre by ~0.05-0.16 of
     its sigma (each edge point is found on the true edge whatever the start; the start sets only
     where along the contour), which is why a tracker, one frame after another, takes one for discs of
     10 px and more; with ``rounds=1`` a second round is run when the first adjustment did not converge.
@@ -382,16 +382,15 @@ def fit_circle_target(grey: np.ndarray, contour_xy_px: np.ndarray, start: Ellips
             edge = pts
         else:
             edge = pts
-            rounds = max(int(rounds), 1)
-            for k in range(max(rounds, 2)):
-                if k >= rounds and fit.converged:
-                    break  # one round was asked for, and it converged
+            for k in range(2):
                 res = subpixel_edges(grey, ell)
                 if res is None:
                     raise EllipseError("no usable grey-value edge around the contour")
                 edge, info, (i_in, i_out, s) = res
                 fit = fit_ellipse_gh(edge, ell, weights=info / np.median(info))
                 ell = fit.ellipse
+                if k + 1 >= rounds and fit.converged:
+                    break  # the rounds asked for are done
             contrast = i_out - i_in
     except EllipseError:
         return _invalid(ell, pts, subpixel, "not_converged", fit=None, contrast=contrast, s=s)

@@ -38,8 +38,8 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["Frame", "VideoSource", "decoder_threads_beside_tracking", "open_video", "IMAGE_SUFFIXES", "natural_sort_key",
-           "is_lossy"]
+__all__ = ["Frame", "VideoSource", "decoder_threads_beside_tracking", "open_video", "IMAGE_SUFFIXES",
+           "natural_sort_key", "is_lossy"]
 
 #: decoders whose streams are always lossless
 _LOSSLESS_CODECS = frozenset({"ffv1", "rawvideo", "png", "apng", "huffyuv", "ffvhuff", "utvideo", "magicyuv",

@@ -560,8 +560,8 @@ class _Tracker:
 
 
 def _combine(idx: np.ndarray, parts) -> tuple[RegistrationResult, np.ndarray]:
-    """One registration result and reasons for the points ``idx`` (sorted) from ``(points, result, rows,
-    reasons)`` parts that cover them."""
+    """One registration result (the fields :func:`_merge` carries) and reasons for the points ``idx``
+    (sorted) from ``(points, result, rows, reasons)`` parts that cover them."""
     m = idx.size
     out = RegistrationResult(p_xy_px=np.full((m, 2), np.nan), cov_px2=np.full((m, 2, 2), np.nan),
                              gain=np.full(m, np.nan), offset=np.full(m, np.nan), residual_sigma=np.full(m, np.nan),
@@ -569,8 +569,7 @@ def _combine(idx: np.ndarray, parts) -> tuple[RegistrationResult, np.ndarray]:
     fine = np.empty(m, np.int64)
     for pts, r, rows, reasons in parts:
         j = np.searchsorted(idx, pts)
-        for name in ("p_xy_px", "cov_px2", "gain", "offset", "residual_sigma", "ncc", "converged", "inside"):
-            getattr(out, name)[j] = getattr(r, name)[rows]
+        _merge(out, j, r, rows)
         fine[j] = reasons
     return out, fine
 
@@ -919,13 +918,14 @@ class FeatureTracker(FrameTracker):
                         prefilter_sigma_px=self.prefilter_sigma_px, interpolant="quintic B-spline",
                         reference_frame=self.reference_frame, n_points_total=len(ref),
                         residual_gate=self.residual_gate, reference_updates=[int(v) for v in tr.n_updates],
-                        repeated_frames=int(tr.n_repeats), drift_free_fraction=_drift_free_fraction(R, np.array(self.REF)),
+                        repeated_frames=int(tr.n_repeats),
+                        drift_free_fraction=_drift_free_fraction(R, np.array(self.REF)),
                         elapsed_s=time.perf_counter() - self.t_start)
         if tr.n_repeats > 0.1 * len(self.frames):
             logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
                            "distinct pictures per second; a repeated frame is not a new measurement, and its "
-                           "time stamp is not when its picture was taken", self.source_name, tr.n_repeats, len(self.frames),
-                           (len(self.frames) - tr.n_repeats) / max(times_a[-1] - times_a[0], 1e-12))
+                           "time stamp is not when its picture was taken", self.source_name, tr.n_repeats,
+                           len(self.frames), (len(self.frames) - tr.n_repeats) / max(times_a[-1] - times_a[0], 1e-12))
         sig = np.sqrt(np.trace(COV, axis1=2, axis2=3) / 2.0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -21,6 +21,9 @@ RUNNING, CONVERGED, EXHAUSTED, NEED_PIXELS, NEED_CELL = 0, 1, 2, 3, 4
 #: a window keeps its whole-pixel position while its exact position stays this close (px); the
 #: template is sampled up to this far from its pixel grid (its patches have a margin of 4 px)
 HOLD_PX = 0.6
+#: a window keeps its Jacobian's phase cell while its offset stays within this many cells of the cell's
+#: centre (:meth:`optivib.track._register.PhaseCache.cell` applies the same rule when it picks the cell)
+CELL_HOLD = 0.75
 
 
 @njit(inline="always")
@@ -148,7 +151,7 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
             sy = min(max(sy, lo), hi_y)
             ux = (sx - x0[k]) * cells
             uy = (sy - y0[k]) * cells
-            if abs(ux - cx[k]) > 0.75 or abs(uy - cy[k]) > 0.75:
+            if abs(ux - cx[k]) > CELL_HOLD or abs(uy - cy[k]) > CELL_HOLD:
                 status[k] = NEED_CELL
                 break
             inside[k] = ok

@@ -80,10 +80,14 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
 
     it, first, img0, total = first_frame(video, source_name)
     n_warm = max(max(int(tr.warmup_frames), 1) for tr in trackers)
-    buf = [Frame(index=int(i), t_s=float(t), image=im) for i, t, im in first_frames(first, img0, it, n_warm)]
-    for fr in buf[1:]:
-        if fr.image.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {fr.image.shape}, expected {img0.shape}")
+
+    def checked(fr):
+        im = np.asarray(fr.image)
+        if im.shape != img0.shape:
+            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
+        return fr if im is fr.image else Frame(index=fr.index, t_s=fr.t_s, image=im)
+
+    buf = [checked(Frame(index=int(i), t_s=float(t), image=im)) for i, t, im in first_frames(first, img0, it, n_warm)]
     for tr in trackers:
         k = min(max(int(tr.warmup_frames), 1), len(buf))
         tr.start(buf[:k])
@@ -94,11 +98,7 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
     if progress is not None:
         progress(done, total)
     for fr in it:
-        im = np.asarray(fr.image)
-        if im.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
-        if im is not fr.image:
-            fr = Frame(index=fr.index, t_s=fr.t_s, image=im)
+        fr = checked(fr)
         for tr in trackers:
             tr.step(fr)
         done += 1

@@ -121,12 +121,13 @@ class PhaseCache:
     """Steepest-descent images and inverse Hessian of a template's windows, per sub-pixel phase cell.
 
     The template is sampled at ``x0 + u`` with ``|u| <= HOLD_PX`` (0.6 px: the window's whole-pixel
-    position follows the frame, :mod:`optivib.track._gn`), so every registration of a window against the same template needs the
-    Jacobian at one of few phases.  They are computed once per window and cell of ``1 / cells`` px
-    and reused in every later iteration and frame (the precomputed-Jacobian counterpart of the
+    position follows the frame, :mod:`optivib.track._gn`), so every registration of a window against
+    the same template needs the Jacobian at one of few phases.  They are computed once per window
+    and cell of ``1 / cells`` px and reused in every later iteration and frame (the precomputed-Jacobian
+    counterpart of the
     inverse-compositional algorithm of Baker & Matthews 2004 for a translation, with the template
     still interpolated so that the frame's noise stays white).  The Jacobian is taken at the cell's
-    centre, at most ``0.75 / cells`` px from the estimate (:meth:`cell`): the solution satisfies the
+    centre, at most ``CELL_HOLD / cells`` (0.075) px from the estimate (:meth:`cell`): the solution satisfies the
     normal equations with template gradients within that distance of it (a chord iteration).
 
     Gain-free, as ``J1 = [-dT/dx, -dT/dy, T, 1]`` and ``inv(J1 J1^T)``; the gain ``a`` enters as
@@ -216,13 +217,15 @@ class PhaseCache:
             self._compute(ws, win[i:i + batch], cells[i:i + batch, 0], cells[i:i + batch, 1])
 
     def cell(self, u: np.ndarray, current: np.ndarray | None = None) -> np.ndarray:
-        """Phase cell of offsets ``u`` (px): the nearest, or ``current`` where ``u`` is within 0.75 cells
-        of its centre (the hysteresis keeps an estimate on a cell boundary from switching Jacobians at
-        every step)."""
+        """Phase cell of offsets ``u`` (px): the nearest, or ``current`` where ``u`` is within ``CELL_HOLD``
+        (0.75) cells of its centre (the hysteresis keeps an estimate on a cell boundary from switching
+        Jacobians at every step; the compiled loop asks for a new cell by the same rule)."""
+        from ._gn import CELL_HOLD
+
         near = np.rint(u * self.cells).astype(np.int64)
         if current is None:
             return near
-        return np.where(np.abs(u * self.cells - current) > 0.75, near, current)
+        return np.where(np.abs(u * self.cells - current) > CELL_HOLD, near, current)
 
     def get(self, ws: WindowSet, cx: np.ndarray, cy: np.ndarray, prefilter_sigma_px: float = 0.0):
         """``(J1 (n, 4, P), A1inv (n, 4, 4), B1 (n, 4, 4) or None)`` of the windows at phase cells ``(cx, cy)``
