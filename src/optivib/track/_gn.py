@@ -1,8 +1,9 @@
 """Compiled inner loop of :func:`optivib.track._register.register_windows` (Numba).
 
 Per window and iteration: sample the template's quintic B-spline at the current estimate (two
-separable 6-tap passes over the window), form the residual against the frame, project it on the
-window's precomputed Jacobian (:class:`~optivib.track._register.PhaseCache`) and take the
+separable 6-tap passes over the window, or over its selected pixels only: see
+:func:`~optivib.track._register.select_pixels`), form the residual against the frame, project it on
+the window's precomputed Jacobian (:class:`~optivib.track._register.PhaseCache`) and take the
 Gauss-Newton step.  A window stops when it has converged, used up its iterations, or needs what
 only the caller has: frame pixels at another whole-pixel position, or the Jacobian of another
 sub-pixel phase cell.  The caller provides those and calls again.
@@ -64,9 +65,43 @@ def _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V):
 
 
 @njit(inline="always")
-def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, wx, wy, tmp, V, g, rr, sums):
-    """Model of window ``k`` at template position ``(sx, sy)``: ``g = J1[k] r``, ``rr[k]``, ``sums[k]``."""
-    _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V)
+def _sample_selected(C, sx, sy, M, lo, wx, wy, tmp, V, ti, tj, nt, si, sj, ns):
+    """``V[q]`` = the spline at ``(sx + sj[q], sy + si[q])`` for the ``ns`` selected pixels ``q``; the first
+    pass fills only the ``nt`` entries ``(ti, tj)`` of ``tmp`` that the second one reads."""
+    kx = int(np.floor(sx))
+    ky = int(np.floor(sy))
+    _weights(sx - kx, M, wx)
+    _weights(sy - ky, M, wy)
+    taps = wx.size
+    for t in range(nt):
+        r = ti[t]
+        j = tj[t]
+        row = ky - lo + r
+        c0 = kx - lo + j
+        s = 0.0
+        for m in range(taps):
+            s += wx[m] * C[row, c0 + m]
+        tmp[r, j] = s
+    for q in range(ns):
+        i = si[q]
+        j = sj[q]
+        s = 0.0
+        for m in range(taps):
+            s += wy[m] * tmp[i + m, j]
+        V[q] = s
+
+
+@njit(inline="always")
+def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, g, rr, sums):
+    """Model of window ``k`` at template position ``(sx, sy)``: ``g = J1[k] r``, ``rr[k]``, ``sums[k]``
+    (over the whole window when ``ns[k] < 0``, else over its ``ns[k]`` selected pixels)."""
+    full = ns[k] < 0
+    if full:
+        _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V)
+        npx = h * w
+    else:
+        _sample_selected(C, sx, sy, M, lo, wx, wy, tmp, V, ti[k], tj[k], nt[k], si[k], sj[k], ns[k])
+        npx = ns[k]
     for c in range(4):
         g[c] = 0.0
     s_r2 = 0.0
@@ -75,12 +110,12 @@ def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, wx, wy, tmp, V, g, rr, s
     s_m = 0.0
     s_m2 = 0.0
     s_im = 0.0
-    for j in range(h * w):
-        mj = ak * V[j] + bk
-        ij = I[k, j]
+    for q in range(npx):
+        mj = ak * V[q] + bk
+        ij = I[k, q] if full else I[k, si[k, q] * w + sj[k, q]]
         rj = ij - mj
         for c in range(4):
-            g[c] += J1[k, c, j] * rj
+            g[c] += J1[k, c, q] * rj
         s_r2 += rj * rj
         s_i += ij
         s_i2 += ij * ij
@@ -110,7 +145,7 @@ def _position(q, cur, size, w):
 
 @njit(cache=True, nogil=True)
 def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A1inv, cx, cy, cells, M, lo,
-            hi_x, hi_y, tol, max_iter, n_iter, status, inside, rr, sums):
+            hi_x, hi_y, tol, max_iter, n_iter, status, inside, rr, sums, ns, si, sj, nt, ti, tj):
     """Gauss-Newton iterations of the windows whose ``status`` is ``RUNNING`` (see the module docstring).
 
     ``I`` (n, h * w) holds the frame pixels of each window at its whole-pixel position ``ix, iy`` (set
@@ -118,7 +153,9 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
     zero displacement, ``ox, oy`` the frame
     coordinates of template pixel (0, 0), ``x0, y0`` the windows' top-left template pixels.  ``J1``
     and ``A1inv`` are the gain-free Jacobian and inverse Hessian of each window at its phase cell
-    ``(cx, cy)`` (``cells`` per pixel).  Updates ``p, a, b, n_iter, status, inside`` in
+    ``(cx, cy)`` (``cells`` per pixel).  A window with ``ns[k] >= 0`` uses only its selected pixels
+    ``(si[k, q], sj[k, q])`` (row, column in the window) for ``q < ns[k]``, ``J1[k]``'s first ``ns[k]``
+    columns, and reads ``(ti, tj)[k, :nt[k]]`` of the first sampling pass.  Updates ``p, a, b, n_iter, status, inside`` in
     place; ``rr[k]`` is the residual sum of squares of the last model evaluated and ``sums[k]`` its
     ``(sum I, sum I^2, sum M, sum M^2, sum I M)`` (for the correlation).
     """
@@ -155,7 +192,8 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
                 status[k] = NEED_CELL
                 break
             inside[k] = ok
-            _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, wx, wy, tmp, V, g, rr, sums)
+            _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, g,
+                      rr, sums)
             n_iter[k] += 1
             d = np.empty(4)
             for r_ in range(4):
@@ -174,8 +212,10 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
                 status[k] = CONVERGED
                 # the residual was taken before this step: when it still changed the gain or offset
                 # noticeably (a poor photometric start), take it again at the solution
-                if abs(d[2]) > 1e-3 * abs(a[k]) or abs(d[3]) > 1e-3 * (abs(sums[k, 0]) / P + 1.0):
+                npx = P if ns[k] < 0 else ns[k]
+                if abs(d[2]) > 1e-3 * abs(a[k]) or abs(d[3]) > 1e-3 * (abs(sums[k, 0]) / npx + 1.0):
                     sx = min(max(ix[k] - ox[k] - p[k, 0], lo), hi_x)
                     sy = min(max(iy[k] - oy[k] - p[k, 1], lo), hi_y)
-                    _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, wx, wy, tmp, V, g, rr, sums)
+                    _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp,
+                              V, g, rr, sums)
                 break

@@ -14,7 +14,10 @@ likelihood estimate for Gaussian noise and reaches the Cramer-Rao bound
 
 The Jacobian ``J`` of a window depends only on its sub-pixel phase: it is computed once per
 window and phase cell of 0.1 px (:class:`PhaseCache`) and reused in every later frame, and the
-iterations run compiled (:mod:`optivib.track._gn`).
+iterations run compiled (:mod:`optivib.track._gn`).  A window whose information lies on a few of its
+pixels (the edges of a checkerboard's squares) is registered on those only
+(:func:`select_pixels`, after Dellaert & Collins 1999): its cost grows with the length of its
+edges, not its area, and its Cramer-Rao bound stays within 1 % of the whole window's.
 
 The covariance of ``p_w`` is ``s^2 (J^T J)^-1`` (the translation block),
 where ``s^2`` is the residual variance estimated from the same window:
@@ -23,6 +26,8 @@ reported by the tracker.
 
 References
 ----------
+F. Dellaert, R. Collins (1999). Fast image-based tracking by selective pixel integration. ICCV 99
+Workshop on frame-rate vision.
 B. D. Lucas, T. Kanade (1981). An iterative image registration technique with
 an application to stereo vision. IJCAI'81, 674-679.
 S. Baker, I. Matthews (2004). Lucas-Kanade 20 years on: a unifying framework.
@@ -117,6 +122,79 @@ def _gather(frame: np.ndarray, x: np.ndarray, y: np.ndarray, shape: tuple[int, i
     return block[:, m:m + h, m:m + w]
 
 
+#: pixel selection (:func:`select_pixels`): the selected pixels keep the trace of the translation's
+#: Cramer-Rao bound within this factor of the whole window's ...
+SELECT_MAX_CRB_RATIO = 1.01
+#: ... and are used only when they are at most this fraction of the window (the whole window's
+#: contiguous loops are faster than indexed ones)
+SELECT_MAX_FRACTION = 0.6
+#: fractions of the gradient energy (along x and along y) left out, tried in turn
+_SELECT_DROP = (0.02, 0.005, 0.001)
+
+
+def select_pixels(V: np.ndarray, Vx: np.ndarray, Vy: np.ndarray, *, max_crb_ratio: float = SELECT_MAX_CRB_RATIO,
+                  max_fraction: float = SELECT_MAX_FRACTION) -> np.ndarray | None:
+    """The informative pixels of one template window, or None for the whole window.
+
+    Pixels are ranked by their gradient energy ``Vx^2 + Vy^2``; the fewest that hold all but a
+    fraction (2 %, then 0.5 %, 0.1 %) of the energy along x and along y are kept and grown by one pixel
+    in every direction, so that they still hold the edges when the template is sampled up to
+    ``HOLD_PX`` (0.6 px) off its grid.  The first such set whose Cramer-Rao bound (trace of the
+    translation block of ``inv(J J^T)``, ``J = [Vx, Vy, V, 1]``: translation, gain and offset) is within
+    ``max_crb_ratio`` of the whole window's is returned, as sorted flat indices into the ``(h, w)``
+    window, if it is at most ``max_fraction`` of the window (a texture that is informative everywhere
+    keeps its whole window).
+
+    Parameters
+    ----------
+    V, Vx, Vy : (h, w) ndarray
+        The template window and its derivatives at its own pixel grid.
+
+    Returns
+    -------
+    (m,) int64 ndarray or None
+    """
+    h, w = V.shape
+    gx2, gy2 = Vx.ravel() ** 2, Vy.ravel() ** 2
+    J = np.stack([Vx.ravel(), Vy.ravel(), V.ravel(), np.ones(h * w)])
+
+    def crb(cols):
+        try:
+            return float(np.trace(np.linalg.inv(J[:, cols] @ J[:, cols].T)[:2, :2]))
+        except np.linalg.LinAlgError:
+            return np.inf
+
+    full = crb(slice(None))
+    tx, ty = gx2.sum(), gy2.sum()
+    if not (np.isfinite(full) and tx > 0 and ty > 0):
+        return None
+    order = np.argsort(-(gx2 + gy2), kind="stable")
+    cx, cy = np.cumsum(gx2[order]) / tx, np.cumsum(gy2[order]) / ty
+    for drop in _SELECT_DROP:
+        keep = max(int(np.searchsorted(cx, 1.0 - drop)), int(np.searchsorted(cy, 1.0 - drop))) + 1
+        mask = np.zeros(h * w, bool)
+        mask[order[:keep]] = True
+        mask = ndimage.binary_dilation(mask.reshape(h, w), np.ones((3, 3), bool)).ravel()
+        if mask.mean() > max_fraction:
+            return None
+        idx = np.flatnonzero(mask)
+        if crb(idx) <= max_crb_ratio * full:
+            return idx
+    return None
+
+
+def _selection_arrays(idx: np.ndarray, shape: tuple[int, int], taps: int):
+    """``(si, sj, ti, tj)`` int64 of a selection: rows and columns of its pixels, and of the entries of
+    the first (horizontal) sampling pass that the second reads (``taps`` rows from each pixel's)."""
+    h, w = shape
+    si, sj = np.divmod(idx, w)
+    need = np.zeros((h + taps - 1, w), bool)
+    for m in range(taps):
+        need[si + m, sj] = True
+    ti, tj = np.nonzero(need)
+    return si, sj, ti, tj
+
+
 class PhaseCache:
     """Steepest-descent images and inverse Hessian of a template's windows, per sub-pixel phase cell.
 
@@ -134,16 +212,23 @@ class PhaseCache:
     ``J = diag(a, a, 1, 1) J1``.  With a prefilter, also the filtered-noise term ``(K J1)(K J1)^T``
     of the covariance.
 
-    One cache belongs to one template (its spline coefficients): clear it when the template
-    changes, or :meth:`forget` the windows whose content changed.
+    With ``select`` (the default), each window's informative pixels are chosen once
+    (:func:`select_pixels`, on the template at the window's own grid) and its ``J1`` holds only their
+    columns; :meth:`selection` gives them.
+
+    One cache belongs to one template (its spline coefficients) and one window shape: clear it when
+    the template changes, or :meth:`forget` the windows whose content changed.
     """
 
-    def __init__(self, cells: int = 10, max_bytes: int = 256 << 20):
+    def __init__(self, cells: int = 10, max_bytes: int = 256 << 20, select: bool = True):
         self.cells = int(cells)
         self.max_bytes = int(max_bytes)
+        self.select = bool(select)
         self._w: dict = {}  # (x0, y0) of a window -> {(cx, cy): [J1, A1inv, B1 or None]}
+        self._sel: dict = {}  # (x0, y0) of a window -> its selected flat pixel indices, or None (all)
         self._bytes = 0
         self._last = None  # (keys, J1, A1inv, B1) of the last call: iterations that stay in their cells
+        self._packed = None  # (window keys, kernel arrays of their selections) of the last call
 
     def __len__(self) -> int:
         """Entries (window and phase cell) held."""
@@ -151,13 +236,16 @@ class PhaseCache:
 
     def clear(self) -> None:
         self._w.clear()
+        self._sel.clear()
         self._bytes = 0
         self._last = None
+        self._packed = None
 
     def copy(self) -> "PhaseCache":
         """A cache with the same entries (for a copy of the template; the arrays are shared, never written)."""
-        out = PhaseCache(self.cells, self.max_bytes)
+        out = PhaseCache(self.cells, self.max_bytes, self.select)
         out._w = {k: {c: list(e) for c, e in cells.items()} for k, cells in self._w.items()}
+        out._sel = dict(self._sel)
         out._bytes = self._bytes
         return out
 
@@ -172,6 +260,8 @@ class PhaseCache:
             if cells:
                 self._w[d_] = {c: list(e) for c, e in cells.items()}
                 self._bytes += sum(e[0].nbytes for e in cells.values())
+            if s_ in other._sel:
+                self._sel[d_] = other._sel[s_]
 
     def forget(self, x0, y0) -> None:
         """Drop the entries of the windows with top-left template pixels ``(x0, y0)``."""
@@ -179,15 +269,55 @@ class PhaseCache:
             cells = self._w.pop(key, None)
             if cells:
                 self._bytes -= sum(e[0].nbytes for e in cells.values())
+            self._sel.pop(key, None)
         self._last = None
+        self._packed = None
+
+    def selection(self, ws: WindowSet) -> list:
+        """Per window of ``ws``: its selected flat pixel indices (sorted), or None for the whole window
+        (chosen on first use and kept)."""
+        keys = list(zip(ws.x0.tolist(), ws.y0.tolist()))
+        todo = [k for k, key in enumerate(keys) if key not in self._sel]
+        if todo:
+            if not self.select:
+                self._sel.update((keys[k], None) for k in todo)
+            else:
+                m = np.asarray(todo)
+                V, Vx, Vy = sample_windows(ws.C, ws.x0[m].astype(np.float64), ws.y0[m].astype(np.float64), ws.shape)
+                for j, k in enumerate(todo):
+                    self._sel[keys[k]] = select_pixels(V[j], Vx[j], Vy[j])
+        return [self._sel[key] for key in keys]
+
+    def _kernel_selection(self, ws: WindowSet, taps: int):
+        """``(ns, si, sj, nt, ti, tj)`` of :func:`optivib.track._gn.iterate` for the windows of ``ws``."""
+        keys = (ws.shape, tuple(ws.x0.tolist()), tuple(ws.y0.tolist()))
+        if self._packed is not None and self._packed[0] == keys:
+            return self._packed[1]
+        sel = self.selection(ws)
+        arrs = [None if q is None else _selection_arrays(q, ws.shape, taps) for q in sel]
+        n = ws.n
+        ns = np.array([-1 if q is None else q.size for q in sel], np.int64)
+        nt = np.array([0 if a is None else a[2].size for a in arrs], np.int64)
+        si = np.zeros((n, max(ns.max(initial=0), 0)), np.int64)
+        sj = np.zeros_like(si)
+        ti = np.zeros((n, nt.max(initial=0)), np.int64)
+        tj = np.zeros_like(ti)
+        for k, a in enumerate(arrs):
+            if a is not None:
+                si[k, :ns[k]], sj[k, :ns[k]], ti[k, :nt[k]], tj[k, :nt[k]] = a
+        out = (ns, si, sj, nt, ti, tj)
+        self._packed = (keys, out)
+        return out
 
     def _compute(self, ws: WindowSet, m: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:
         """Entries of windows ``m`` of ``ws`` at cells ``(cx, cy)`` (one batched sampling)."""
         K = self.cells
+        sel = self.selection(WindowSet(ws.C, ws.origin_xy_px, ws.x0[m], ws.y0[m], ws.shape))
         V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx / K, ws.y0[m] + cy / K, ws.shape)
         h, w = ws.shape
         J1 = np.stack([-Vx, -Vy, V, np.ones_like(V)], axis=1).reshape(m.size, 4, h * w)
-        A1 = (J1 @ J1.transpose(0, 2, 1)).astype(np.float64)
+        J1 = [J if q is None else np.ascontiguousarray(J[:, q]) for J, q in zip(J1, sel)]
+        A1 = np.stack([J @ J.T for J in J1]).astype(np.float64)
         try:
             A1inv = np.linalg.inv(A1)
         except np.linalg.LinAlgError:
@@ -229,7 +359,9 @@ class PhaseCache:
 
     def get(self, ws: WindowSet, cx: np.ndarray, cy: np.ndarray, prefilter_sigma_px: float = 0.0):
         """``(J1 (n, 4, P), A1inv (n, 4, 4), B1 (n, 4, 4) or None)`` of the windows at phase cells ``(cx, cy)``
-        (:meth:`cell`): the template sampled at ``x0 + cx / cells``, ``y0 + cy / cells``."""
+        (:meth:`cell`): the template sampled at ``x0 + cx / cells``, ``y0 + cy / cells``.  A window with a
+        pixel selection has its selected pixels' columns first and zeros after them; ``P`` is the
+        largest number of columns of the windows."""
         keys = list(zip(ws.x0.tolist(), ws.y0.tolist(), cx.tolist(), cy.tolist()))
         w = self._w
         miss = [k for k, (a, b, c, d) in enumerate(keys) if (c, d) not in w.get((a, b), ())]
@@ -242,17 +374,27 @@ class PhaseCache:
         last = self._last
         if last is not None and last[0] == keys and (prefilter_sigma_px <= 0 or last[3] is not None):
             return last[1], last[2], last[3] if prefilter_sigma_px > 0 else None  # the same cells as before
-        J1 = np.stack([e[0] for e in entries])
+        if len(entries) == 1:
+            J1 = entries[0][0][None]
+        else:
+            cols = max(e[0].shape[1] for e in entries)
+            J1 = np.zeros((len(entries), 4, cols), entries[0][0].dtype)
+            for j, e in enumerate(entries):
+                J1[j, :, :e[0].shape[1]] = e[0]
         A1inv = np.stack([e[1] for e in entries])
         self._last = (keys, J1, A1inv, None)
         if prefilter_sigma_px <= 0:
             return J1, A1inv, None
         need = [j for j, e in enumerate(entries) if e[2] is None]
         if need:
+            # the filtered-noise term over the pixels used: J1 on the whole window, zero off the selection
             h, w = ws.shape
-            KJ = ndimage.gaussian_filter(J1[need].reshape(len(need), 4, h, w).astype(np.float64),
-                                         (0, 0, prefilter_sigma_px, prefilter_sigma_px), mode="constant",
-                                         truncate=3.0).reshape(len(need), 4, h * w)
+            sel = self.selection(ws)
+            Jw = np.zeros((len(need), 4, h * w))
+            for i, j in enumerate(need):
+                Jw[i][:, slice(None) if sel[j] is None else sel[j]] = entries[j][0]
+            KJ = ndimage.gaussian_filter(Jw.reshape(len(need), 4, h, w), (0, 0, prefilter_sigma_px, prefilter_sigma_px),
+                                         mode="constant", truncate=3.0).reshape(len(need), 4, h * w)
             B1 = KJ @ KJ.transpose(0, 2, 1)
             for i, j in enumerate(need):
                 entries[j][2] = B1[i]
@@ -324,6 +466,8 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
     hi_x, hi_y = ws.C.shape[1] - w - SUPPORT_HI, ws.C.shape[0] - h - SUPPORT_HI
     sigma = 0.0 if prefiltered else prefilter_sigma_px
     M = _weight_polynomials(ORDER)[0]
+    ns, si, sj, nt, ti, tj = cache._kernel_selection(ws, M.shape[1])
+    npx = np.where(ns < 0, P, ns)  # pixels each window is registered on
     status = np.zeros(n, np.int64)
     n_iter = np.zeros(n, np.int64)
     inside = np.ones(n, bool)
@@ -345,12 +489,13 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
         J1, A1inv, _ = cache.get(ws, cx, cy)
         status[status >= _gn.NEED_PIXELS] = _gn.RUNNING
         _gn.iterate(I, ws.C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A1inv, cx, cy,
-                    cache.cells, M, lo, hi_x, hi_y, float(tol_px), int(max_iter), n_iter, status, inside, rr, sums)
+                    cache.cells, M, lo, hi_x, hi_y, float(tol_px), int(max_iter), n_iter, status, inside, rr, sums,
+                    ns, si, sj, nt, ti, tj)
         need_pixels = status == _gn.NEED_PIXELS
         if not (need_pixels | (status == _gn.NEED_CELL)).any():
             break
     converged = status == _gn.CONVERGED
-    dof = max(P - 4, 1)
+    dof = np.maximum(npx - 4, 1)
     a_cov = np.where(a != 0, a, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         if prefilter_sigma_px > 0:
@@ -366,8 +511,8 @@ def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, 
         else:
             s2 = rr / dof
             cov = s2[:, None, None] * A1inv[:, :2, :2] / (a_cov ** 2)[:, None, None]
-        si, si2, sm, sm2, sim = sums.T
-        ncc = (sim - si * sm / P) / np.sqrt((si2 - si * si / P) * (sm2 - sm * sm / P))
+        s_i, s_i2, s_m, s_m2, s_im = sums.T
+        ncc = (s_im - s_i * s_m / npx) / np.sqrt((s_i2 - s_i * s_i / npx) * (s_m2 - s_m * s_m / npx))
     return RegistrationResult(p_xy_px=p, cov_px2=cov, gain=a, offset=b, residual_sigma=np.sqrt(s2),
                               ncc=np.nan_to_num(ncc), converged=converged, inside=inside,
                               n_iter=int(n_iter.max(initial=0)), window_xy_px=np.stack([ix, iy], axis=1))
