@@ -92,16 +92,19 @@ def _sample_selected(C, sx, sy, M, lo, wx, wy, tmp, V, ti, tj, nt, si, sj, ns):
 
 
 @njit(inline="always")
-def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, g, rr, sums):
+def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, G, g, rr, sums):
     """Model of window ``k`` at template position ``(sx, sy)``: ``g = J1[k] r``, ``rr[k]``, ``sums[k]``
-    (over the whole window when ``ns[k] < 0``, else over its ``ns[k]`` selected pixels)."""
-    full = ns[k] < 0
-    if full:
+    (over the whole window when ``ns[k] < 0``, else over its ``ns[k]`` selected pixels, gathered into ``G``)."""
+    if ns[k] < 0:
         _sample(C, sx, sy, h, w, M, lo, wx, wy, tmp, V)
         npx = h * w
+        X = I[k]
     else:
         _sample_selected(C, sx, sy, M, lo, wx, wy, tmp, V, ti[k], tj[k], nt[k], si[k], sj[k], ns[k])
         npx = ns[k]
+        for q in range(npx):
+            G[q] = I[k, si[k, q] * w + sj[k, q]]
+        X = G
     for c in range(4):
         g[c] = 0.0
     s_r2 = 0.0
@@ -112,7 +115,7 @@ def _evaluate(k, I, C, sx, sy, h, w, M, lo, ak, bk, J1, ns, si, sj, nt, ti, tj, 
     s_im = 0.0
     for q in range(npx):
         mj = ak * V[q] + bk
-        ij = I[k, q] if full else I[k, si[k, q] * w + sj[k, q]]
+        ij = X[q]
         rj = ij - mj
         for c in range(4):
             g[c] += J1[k, c, q] * rj
@@ -166,6 +169,7 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
     wy = np.empty(taps)
     tmp = np.empty((h + taps - 1, w))
     V = np.empty(P)
+    G = np.empty(P, I.dtype)
     g = np.empty(4)
     for k in range(n):
         if status[k] != RUNNING:
@@ -192,8 +196,8 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
                 status[k] = NEED_CELL
                 break
             inside[k] = ok
-            _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, g,
-                      rr, sums)
+            _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp, V, G,
+                      g, rr, sums)
             n_iter[k] += 1
             d = np.empty(4)
             for r_ in range(4):
@@ -217,5 +221,5 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
                     sx = min(max(ix[k] - ox[k] - p[k, 0], lo), hi_x)
                     sy = min(max(iy[k] - oy[k] - p[k, 1], lo), hi_y)
                     _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp,
-                              V, g, rr, sums)
+                              V, G, g, rr, sums)
                 break

@@ -172,6 +172,8 @@ def select_pixels(V: np.ndarray, Vx: np.ndarray, Vy: np.ndarray, *, max_crb_rati
     cx, cy = np.cumsum(gx2[order]) / tx, np.cumsum(gy2[order]) / ty
     for drop in _SELECT_DROP:
         keep = max(int(np.searchsorted(cx, 1.0 - drop)), int(np.searchsorted(cy, 1.0 - drop))) + 1
+        if keep > max_fraction * h * w:  # (growing the set only adds pixels)
+            return None
         mask = np.zeros(h * w, bool)
         mask[order[:keep]] = True
         mask = ndimage.binary_dilation(mask.reshape(h, w), np.ones((3, 3), bool)).ravel()
@@ -228,7 +230,7 @@ class PhaseCache:
         self._sel: dict = {}  # (x0, y0) of a window -> its selected flat pixel indices, or None (all)
         self._bytes = 0
         self._last = None  # (keys, J1, A1inv, B1) of the last call: iterations that stay in their cells
-        self._packed = None  # (window keys, kernel arrays of their selections) of the last call
+        self._packed: dict = {}  # window set (shape, x0s, y0s) -> kernel arrays of their selections
 
     def __len__(self) -> int:
         """Entries (window and phase cell) held."""
@@ -239,7 +241,7 @@ class PhaseCache:
         self._sel.clear()
         self._bytes = 0
         self._last = None
-        self._packed = None
+        self._packed.clear()
 
     def copy(self) -> "PhaseCache":
         """A cache with the same entries (for a copy of the template; the arrays are shared, never written)."""
@@ -271,13 +273,13 @@ class PhaseCache:
                 self._bytes -= sum(e[0].nbytes for e in cells.values())
             self._sel.pop(key, None)
         self._last = None
-        self._packed = None
+        self._packed.clear()
 
     def selection(self, ws: WindowSet) -> list:
         """Per window of ``ws``: its selected flat pixel indices (sorted), or None for the whole window
         (chosen on first use and kept)."""
         keys = list(zip(ws.x0.tolist(), ws.y0.tolist()))
-        todo = [k for k, key in enumerate(keys) if key not in self._sel]
+        todo = list({key: k for k, key in enumerate(keys) if key not in self._sel}.values())
         if todo:
             if not self.select:
                 self._sel.update((keys[k], None) for k in todo)
@@ -291,8 +293,11 @@ class PhaseCache:
     def _kernel_selection(self, ws: WindowSet, taps: int):
         """``(ns, si, sj, nt, ti, tj)`` of :func:`optivib.track._gn.iterate` for the windows of ``ws``."""
         keys = (ws.shape, tuple(ws.x0.tolist()), tuple(ws.y0.tolist()))
-        if self._packed is not None and self._packed[0] == keys:
-            return self._packed[1]
+        hit = self._packed.get(keys)
+        if hit is not None:
+            return hit
+        if len(self._packed) >= 64:
+            self._packed.clear()
         sel = self.selection(ws)
         arrs = [None if q is None else _selection_arrays(q, ws.shape, taps) for q in sel]
         n = ws.n
@@ -305,8 +310,7 @@ class PhaseCache:
         for k, a in enumerate(arrs):
             if a is not None:
                 si[k, :ns[k]], sj[k, :ns[k]], ti[k, :nt[k]], tj[k, :nt[k]] = a
-        out = (ns, si, sj, nt, ti, tj)
-        self._packed = (keys, out)
+        out = self._packed[keys] = (ns, si, sj, nt, ti, tj)
         return out
 
     def _compute(self, ws: WindowSet, m: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:
@@ -374,13 +378,15 @@ class PhaseCache:
         last = self._last
         if last is not None and last[0] == keys and (prefilter_sigma_px <= 0 or last[3] is not None):
             return last[1], last[2], last[3] if prefilter_sigma_px > 0 else None  # the same cells as before
+        cols = [e[0].shape[1] for e in entries]
         if len(entries) == 1:
             J1 = entries[0][0][None]
+        elif min(cols) == max(cols):
+            J1 = np.stack([e[0] for e in entries])
         else:
-            cols = max(e[0].shape[1] for e in entries)
-            J1 = np.zeros((len(entries), 4, cols), entries[0][0].dtype)
+            J1 = np.zeros((len(entries), 4, max(cols)), entries[0][0].dtype)
             for j, e in enumerate(entries):
-                J1[j, :, :e[0].shape[1]] = e[0]
+                J1[j, :, :cols[j]] = e[0]
         A1inv = np.stack([e[1] for e in entries])
         self._last = (keys, J1, A1inv, None)
         if prefilter_sigma_px <= 0:
