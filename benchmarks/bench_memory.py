@@ -24,6 +24,7 @@ from _common import BENCH_DIR, format_table, metadata, write_json
 CHILD = r"""
 import json, resource, sys, tempfile
 from optivib.synth import Scene, CheckerboardTarget, sinusoid, write_video
+from optivib.config import MeasureConfig, ScaleConfig, TargetConfig
 from optivib.measure import measure_video
 n = int(sys.argv[1]); d = sys.argv[2]
 sc = Scene((480, 640), (CheckerboardTarget((320.3, 240.7), square_px=24.0,
@@ -31,7 +32,8 @@ sc = Scene((480, 640), (CheckerboardTarget((320.3, 240.7), square_px=24.0,
            n_frames=n, fps_hz=100.0, seed=0)
 p = write_video(sc, d + "/v.mp4", crf=18, preset="ultrafast")
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-res = measure_video(str(p), d + "/out", board_size=(3, 3), mm_per_px=1.0)
+res = measure_video(str(p), d + "/out", MeasureConfig(target=TargetConfig(board=(3, 3)),
+                                                      scale=ScaleConfig(mm_per_px=1.0)))
 after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps({"frames": res.tracks[0].n_frames, "rss_before_mb": before / 1024, "rss_peak_mb": after / 1024,
                   "valid": float(res.tracks[0].target_valid.mean())}))

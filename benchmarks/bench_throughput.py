@@ -473,6 +473,7 @@ def _rel(path: Path) -> str:
 
 def run_video_case(case: str, args) -> dict:
     """checkerboard24 / checkerboard40 / circles: optivib against decoding alone."""
+    from optivib.config import MeasureConfig
     from optivib.measure import measure_video
     from optivib.track import track_checkerboard, track_circles
 
@@ -481,7 +482,8 @@ def run_video_case(case: str, args) -> dict:
         scene = build_scene(p)
         prefix, n_targets, tracker = "throughput", 1, "track_checkerboard"
         track_mem = lambda frames: [track_checkerboard(frames, (3, 3))]  # noqa: E731
-        measure = lambda path, out: measure_video(path, out, board_size=(3, 3), mm_per_px=1.0).tracks  # noqa: E731
+        config = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 1.0}})
+        measure = lambda path, out: measure_video(path, out, config).tracks  # noqa: E731
         cli_extra = ["--board", "3x3", "--scale", "1"]
         title = (f"checkerboard of 4x4 squares of {p['square_px']:g} px on a textured background, "
                  f"{p['amplitude_px'][0]:g} / {p['amplitude_px'][1]:g} px sinusoid")
@@ -490,8 +492,9 @@ def run_video_case(case: str, args) -> dict:
         scene = build_circle_scene(p)
         prefix, n_targets, tracker = "throughput_circles", len(scene.targets), "track_circles"
         track_mem = lambda frames: track_circles(frames, n_targets=n_targets)  # noqa: E731
-        measure = lambda path, out: measure_video(  # noqa: E731
-            path, out, target_type="circle", circle_options={"n_targets": n_targets}, mm_per_px=1.0).tracks
+        config = MeasureConfig().updated({"target": {"type": "circle"}, "circle": {"n_targets": n_targets},
+                                          "scale": {"mm_per_px": 1.0}})
+        measure = lambda path, out: measure_video(path, out, config).tracks  # noqa: E731
         cli_extra = ["--target", "circle", "--circles", str(n_targets), "--scale", "1"]
         title = (f"{n_targets} circular targets ({p['diameter_px']:g} px discs on {p['plate_factor']:g}x plates), "
                  f"each on its own sinusoid of 0.8-2.6 px, textured background")
@@ -638,6 +641,7 @@ def run_pyidi(python: Path, npy: Path, points_yx: list, out: Path, warmup_frames
 
 def run_points_length(args, n_frames: int, pyidi_python: Path | None) -> dict:
     from optivib.io import open_video
+    from optivib.config import MeasureConfig
     from optivib.measure import measure_video
     from optivib.track import track_features
 
@@ -670,8 +674,10 @@ def run_points_length(args, n_frames: int, pyidi_python: Path | None) -> dict:
         return track_features(frames_mem, points_xy=pts, window_px=POINTS_WINDOW_PX, group=False)
 
     def measure(out):
-        return measure_video(path, out, target_type="points", fps_hz=p["fps_hz"],
-                             feature_options={"points_xy": pts, "window_px": POINTS_WINDOW_PX}).tracks
+        config = MeasureConfig().updated({"target": {"type": "points", "points_xy": pts.tolist()},
+                                          "features": {"window_px": POINTS_WINDOW_PX},
+                                          "input": {"fps_hz": p["fps_hz"]}})
+        return measure_video(path, out, config).tracks
 
     load_start = load_average()
     other = OtherCpuLoad()

@@ -10,13 +10,14 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from ._errors import OptivibError
+from .config import MeasureConfig
 
-__all__ = ["MeasureResult", "make_tracker", "measure_video"]
+__all__ = ["MeasureResult", "measure_video"]
 
 log = logging.getLogger(__name__)
 
@@ -32,15 +33,7 @@ class MeasureResult:
     run_info: dict
 
 
-def measure_video(source, outdir, *, target_type: str = "checkerboard", board_size: tuple[int, int] | None = None,
-                  square_size_mm: float | None = None, roi=None, target_name: str | Sequence[str] = "marker",
-                  circle_options: dict | None = None, feature_options: dict | None = None,
-                  references: Sequence[str] = (),
-                  fps_hz: float | None = None, start: int = 0, stop: int | None = None, camera_path=None,
-                  mm_per_px: float | None = None, distance_m: float | None = None,
-                  arcsec_per_px: float | None = None, extrinsics_path=None,
-                  station_path=None, station_options: dict | None = None,
-                  tracker_options: dict | None = None,
+def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                   progress: Callable[[int, int | None], None] | None = None) -> MeasureResult:
     """Track markers in a video and write ``points.csv``, ``targets.csv`` and ``run.json``.
 
@@ -51,40 +44,12 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
         iterable of frames (e.g. :meth:`optivib.synth.Scene.frames` wrapped).
     outdir : path
         Output folder (created).  Every file is written atomically; ``run.json``
-        is written last and says whether the input was complete.
-    target_type : {"checkerboard", "circle", "features", "points"}
-        Kind of marker; ``features``: natural texture, no marker (Shi-Tomasi points grouped by
-        their motion into targets ``g1, g2, ...`` and ``static``, or one target per ROI);
-        ``points``: the points ``feature_options["points_xy"]``, one target each
-        (:func:`optivib.track.track_features`).
-    board_size : (int, int)
-        Checkerboard: inner corners ``(cols, rows)``.
-    square_size_mm : float, optional
-        Checkerboard: side of one marker square, mm; with ``camera_path`` gives PnP mode.
-    roi : (x, y, w, h) or, for circles, a list of them
-        Where to find the marker(s) in the first frame; circles: one target per ROI.
-    target_name : str or list of str
-        Target name(s) in the outputs (circles: one per target, default ``c1, c2, ...``).
-    circle_options : dict, optional
-        Passed to :func:`optivib.track.track_circles` (threshold, dark, sizes, ...).
-    feature_options : dict, optional
-        Passed to :func:`optivib.track.track_features` (``points_xy``, ``max_points``,
-        ``quality_level``, ``min_distance_px``, ``window_px``, ``group``, ...).
-    references : sequence of str
-        Static reference targets: every other target's displacement is made
-        relative to them (:func:`optivib.geometry.relative_to_references`).
-    camera_path, mm_per_px, (distance_m, arcsec_per_px)
-        Pixel -> mm mode (at most one).
-    extrinsics_path : path, optional
-        ``frame.yaml`` (camera -> world) for world-frame columns.
-    station_path : path, optional
-        Total-station log (``optivib station record``): its EDM distance
-        replaces ``distance_m`` when that is not given, and frames where the
-        instrument turned or tilted beyond the thresholds are invalid
-        (``instrument_moved``).  ``station_options``: ``time_offset_s``,
-        ``turn_threshold_arcsec``, ``tilt_threshold_arcsec``.
-    tracker_options : dict, optional
-        Passed to :func:`optivib.track.track_checkerboard`.
+        is written last, says whether the input was complete and records the
+        effective ``config`` (which ``optivib track --config run.json`` takes back).
+    config : MeasureConfig, optional
+        What to track and how to scale it (:mod:`optivib.config`); default: a
+        checkerboard, which needs ``target.board``.  Checked with
+        :meth:`~optivib.config.MeasureConfig.validate` before anything is read.
     progress : callable, optional
         ``progress(frames_done, frames_total_or_None)``.
 
@@ -92,6 +57,13 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     -------
     MeasureResult
         ``tracks`` and ``displacement`` are lists (one entry per target).
+
+    Examples
+    --------
+    >>> from optivib.config import MeasureConfig
+    >>> cfg = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 0.5}})
+    >>> cfg.target.board, cfg.scale.mm_per_px
+    ((3, 3), 0.5)
     """
     from .calib import CameraModel
     from .geometry import Extrinsics, relative_to_references, to_physical
@@ -101,56 +73,43 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
     from .track import run_trackers
 
     t0 = time.perf_counter()
-    if target_type not in ("checkerboard", "circle", "features", "points"):
-        raise OptivibError(f"--target {target_type!r}: expected checkerboard, circle, features or points")
-    if target_type == "points" and (feature_options or {}).get("points_xy") is None:
-        raise OptivibError("--target points needs --at X,Y[;X,Y...] (px)")
-    if target_type == "checkerboard" and board_size is None:
-        raise OptivibError("--target checkerboard needs --board COLSxROWS (inner corners)")
-    if target_type != "checkerboard" and camera_path is not None:
-        kind = "circles" if target_type == "circle" else f"--target {target_type}"
-        raise OptivibError(f"--camera (marker pose by PnP) needs a checkerboard target; for {kind} use "
-                           f"--scale or --distance/--angular-resolution")
+    config = (MeasureConfig() if config is None else config).validate()
+    tgt, sc = config.target, config.scale
+    references = list(tgt.references)
     outdir = ensure_output_dir(outdir)
     # read the small inputs first, so a bad file fails before the long work
-    camera = CameraModel.from_yaml(camera_path) if camera_path is not None else None
-    extrinsics = Extrinsics.from_yaml(extrinsics_path) if extrinsics_path is not None else None
+    camera = CameraModel.from_yaml(sc.camera) if sc.camera is not None else None
+    extrinsics = Extrinsics.from_yaml(sc.extrinsics) if sc.extrinsics is not None else None
+    distance_m = sc.distance_m
     station = None
-    if station_path is not None:
+    if config.station.log is not None:
         from .totalstation import load_station_log
 
-        station = load_station_log(station_path)
-        if distance_m is None and mm_per_px is None and camera is None:
-            if arcsec_per_px is None:
-                raise OptivibError("--station gives the distance; it needs --angular-resolution ARCSEC_PER_PX "
-                                   "to convert pixels to lengths")
+        station = load_station_log(config.station.log)
+        if distance_m is None and sc.mm_per_px is None and camera is None:
             distance_m = station.distance_m
-    if camera is not None and (square_size_mm is None):
-        raise OptivibError("--camera needs --square MM (side of one marker square)")
     video = source
     if isinstance(source, (str, Path, list, tuple)):
         # decoded in its own thread, on the cores the tracker leaves free
-        video = open_video(source, fps_hz=fps_hz, start=start, stop=stop, prefetch=4,
-                           decoder_threads=decoder_threads_beside_tracking())
+        video = open_video(source, fps_hz=config.input.fps_hz, start=config.input.start, stop=config.input.stop,
+                           prefetch=4, decoder_threads=decoder_threads_beside_tracking())
     name = str(getattr(video, "path", source))
     if camera is not None and hasattr(video, "image_shape") and tuple(video.image_shape) != tuple(camera.image_shape):
-        raise OptivibError(f"{camera_path}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "
+        raise OptivibError(f"{sc.camera}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "
                            f"images, video is {video.image_shape[1]}x{video.image_shape[0]}")
     lossy = is_lossy(getattr(video, "codec", ""), getattr(video, "codec_profile", ""))
     if lossy:
         log.warning("%s: %s video is lossy; the reported sigma covers image noise only, not the "
                     "compression error (typically 0.01-0.03 px at camera quality)", name, video.codec)
-    tracker = make_tracker(target_type, board_size=board_size, roi=roi, target_name=target_name,
-                           circle_options=circle_options, feature_options=feature_options,
-                           tracker_options=tracker_options, source_name=name)
+    tracker = config.tracker(source_name=name)
     tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress)[0]
     stability = None
     if station is not None:
-        tracks_list, stability = _apply_station(tracks_list, station, station_options or {})
+        tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
     if references:
         tracks_list = relative_to_references(tracks_list, references)
-    disps = [to_physical(tr, mm_per_px=mm_per_px, distance_m=distance_m, arcsec_per_px=arcsec_per_px,
-                         camera=camera, square_size_mm=square_size_mm, extrinsics=extrinsics)
+    disps = [to_physical(tr, mm_per_px=sc.mm_per_px, distance_m=distance_m, arcsec_per_px=sc.arcsec_per_px,
+                         camera=camera, square_size_mm=tgt.square_mm, extrinsics=extrinsics)
              for tr in tracks_list]
     have_mm = any(d is not None for d in disps)
     files = {"points": outdir / "points.csv", "targets": outdir / "targets.csv", "run": outdir / "run.json"}
@@ -177,7 +136,7 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
             "codec": getattr(video, "codec", ""),
             "codec_profile": getattr(video, "codec_profile", ""),
             "lossy": lossy,
-            "start": start, "stop": stop,
+            "start": config.input.start, "stop": config.input.stop,
             "truncated": bool(first.truncated),
             "truncation_message": first.truncation_message,
             "skipped_frames": [{"frame": int(i), "reason": r} for i, r in getattr(video, "skipped_frames", [])],
@@ -186,7 +145,7 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
                    "target_valid": {t.target: int(t.target_valid.sum()) for t in tracks_list},
                    "first": int(first.frame[0]) if first.n_frames else None,
                    "last": int(first.frame[-1]) if first.n_frames else None},
-        "targets": [_target_info(t, target_type, board_size, square_size_mm, references) for t in tracks_list],
+        "targets": [_target_info(t, tgt.type, tgt.board, tgt.square_mm, references) for t in tracks_list],
         "references": list(references),
         "tracker": first.settings,
         "geometry": None if not have_mm else {
@@ -194,14 +153,15 @@ def measure_video(source, outdir, *, target_type: str = "checkerboard", board_si
             **next(d for d in disps if d is not None).settings,
             "distance_source": ("station" if station is not None and distance_m is not None
                                 and distance_m == station.distance_m else None),
-            "camera": None if camera_path is None else str(camera_path),
-            "extrinsics": None if extrinsics_path is None else str(extrinsics_path)},
+            "camera": sc.camera,
+            "extrinsics": sc.extrinsics},
         "station": stability,
         "summary": {
             "median_sigma_px": float(np.nanmedian(valid_sig)) if valid_sig.size else None,
             "median_sigma_mm": float(np.nanmedian(valid_mm)) if valid_mm.size else None,
         },
         "timing": {"elapsed_s": elapsed, "frames_per_s": first.n_frames / elapsed if elapsed > 0 else None},
+        "config": config.to_dict(),
         "versions": versions(),
         "files": {k: v.name for k, v in files.items()},
     }
@@ -253,48 +213,3 @@ def _apply_station(tracks_list, station, options: dict):
               "frames_turned": int(st.turned.sum()), "frames_tilted": int(st.tilted.sum()),
               "frames_outside_log": int((~st.covered).sum()), **{k: v for k, v in options.items()}}
     return out, record
-
-
-def make_tracker(target_type: str, *, board_size: tuple[int, int] | None = None, roi=None,
-                 target_name: str | Sequence[str] = "marker", circle_options: dict | None = None,
-                 feature_options: dict | None = None, tracker_options: dict | None = None,
-                 source_name: str = "video"):
-    """The :class:`~optivib.track.FrameTracker` that :func:`measure_video` runs for these options.
-
-    The same options as :func:`measure_video`'s; a tracker takes frames one at a time
-    (:func:`optivib.track.run_trackers` over a file, or a live source frame by frame).
-
-    Raises
-    ------
-    OptivibError
-        Unknown ``target_type``, or options that do not fit it.
-    """
-    from .track import CheckerboardTracker, CircleTracker, FeatureTracker
-
-    if target_type not in ("checkerboard", "circle", "features", "points"):
-        raise OptivibError(f"--target {target_type!r}: expected checkerboard, circle, features or points")
-    if target_type == "checkerboard":
-        nm = target_name if isinstance(target_name, str) else (list(target_name) or ["marker"])[0]
-        return CheckerboardTracker(board_size, roi=roi, name=nm, source_name=source_name, **(tracker_options or {}))
-    elif target_type in ("features", "points"):
-        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
-        opts = dict(feature_options or {})
-        if target_type == "points":
-            rois = None
-        else:
-            opts.pop("points_xy", None)
-        opts.setdefault("group", target_type == "features" and rois is None)
-        names = None
-        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
-            names = [target_name] if isinstance(target_name, str) else (list(target_name) or None)
-        if names is not None and opts["group"]:
-            raise OptivibError("--name: grouped features are named g1, g2, ..., static (give --roi or "
-                               "--no-group to name targets)")
-        return FeatureTracker(rois=rois, names=names, source_name=source_name, **opts)
-    else:
-        rois = None if roi is None else ([roi] if np.ndim(roi) == 1 else list(roi))
-        names = None
-        if target_name is not None and not (isinstance(target_name, str) and target_name == "marker"):
-            names = [target_name] if isinstance(target_name, str) else list(target_name)
-            names = names or None
-        return CircleTracker(rois=rois, names=names, source_name=source_name, **(circle_options or {}))

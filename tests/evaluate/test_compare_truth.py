@@ -117,11 +117,13 @@ def test_truth_against_itself_is_zero(tmp_path):
 
 def test_tracks_and_measure_result_agree_with_their_csv(tmp_path):
     # The three input types of a real (small, fast) measurement give the same comparison.
+    from optivib.config import MeasureConfig
     from optivib.measure import measure_video
 
     sc = _scene(n=36)
-    res = measure_video(write_npy(sc, tmp_path / "rec.npy"), tmp_path / "out", board_size=(3, 3),
-                        mm_per_px=SCALE, fps_hz=sc.fps_hz, tracker_options=dict(n_template_frames=5))
+    cfg = MeasureConfig().updated({"target": {"board": [3, 3]}, "scale": {"mm_per_px": SCALE},
+                                   "input": {"fps_hz": sc.fps_hz}, "checkerboard": {"template_frames": 5}})
+    res = measure_video(write_npy(sc, tmp_path / "rec.npy"), tmp_path / "out", cfg)
     truth = write_ground_truth(sc, tmp_path / "truth.csv", mm_per_px=SCALE)
     from_csv = compare_to_truth(res.files["targets"], truth, unit="mm")
     from_result = compare_to_truth(res, truth, unit="mm")

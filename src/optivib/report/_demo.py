@@ -376,6 +376,7 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     from ..evaluate import compare_to_truth, crlb_translation
     from ..io import atomic_write, ensure_output_dir
     from ._figure import save_figure
+    from ..config import MeasureConfig, ScaleConfig, TargetConfig
     from ..measure import measure_video
     from ..signal import amplitude_spectrum, find_peaks, load_series
     from ..synth import write_ground_truth, write_video
@@ -403,8 +404,9 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     timing["render_encode_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    res = measure_video(files["video"], out, board_size=c.board_size, mm_per_px=c.mm_per_px,
-                        target_name="boom_tip", progress=phase(n))
+    config = MeasureConfig(target=TargetConfig(board=c.board_size, name="boom_tip"),
+                           scale=ScaleConfig(mm_per_px=c.mm_per_px))
+    res = measure_video(files["video"], out, config, progress=phase(n))
     files.update(points=res.files["points"], targets=res.files["targets"], run=res.files["run"])
     timing["decode_track_s"] = time.perf_counter() - t0
 
