@@ -219,10 +219,12 @@ _PARSE = {"at_points": _parse_points, "rois": lambda v: [_parse_roi(r) for r in 
           "names": lambda v: list(v), "references": lambda v: list(v)}
 
 
-def config_from_options(ctx: click.Context, config_path, options: dict) -> MeasureConfig:
-    """The configuration of ``--config`` (or the defaults) with the options given on the command line over it,
-    checked (:meth:`~optivib.config.MeasureConfig.validate`)."""
-    base = load_config(config_path) if config_path is not None else MeasureConfig()
+def config_from_options(ctx: click.Context, config_path, options: dict, base: MeasureConfig | None = None
+                        ) -> MeasureConfig:
+    """The configuration of ``--config`` (or ``base``, or the defaults) with the options given on the command
+    line over it, checked (:meth:`~optivib.config.MeasureConfig.validate`)."""
+    if base is None:
+        base = load_config(config_path) if config_path is not None else MeasureConfig()
     changes: dict = {}
     for name, value in options.items():
         if name not in _MAP:

@@ -12,8 +12,8 @@ import numpy as np
 from ._atomic import atomic_write
 from ._csvfile import write_csv_table
 
-__all__ = ["POINTS_COLUMNS", "TARGETS_COLUMNS", "write_points_csv", "write_targets_csv", "write_run_json", "versions", "to_jsonable",
-           "reason_name", "package_versions"]
+__all__ = ["POINTS_COLUMNS", "TARGETS_COLUMNS", "write_points_csv", "write_targets_csv", "targets_table",
+           "write_run_json", "versions", "to_jsonable", "reason_name", "package_versions"]
 
 POINTS_COLUMNS = ("frame", "t_s", "target", "point", "x_px", "y_px", "dx_px", "dy_px", "sigma_px", "valid",
                   "reason")
@@ -99,6 +99,14 @@ def _track_columns(tr) -> list[tuple[str, np.ndarray, str]]:
 
 def write_targets_csv(path: str | os.PathLike, tracks_list, displacements=None) -> None:
     """One row per frame and target."""
+    header, columns, formats = targets_table(tracks_list, displacements)
+    with atomic_write(path) as f:
+        write_csv_table(f, header, columns, formats)
+
+
+def targets_table(tracks_list, displacements=None) -> tuple[list[str], list[np.ndarray], list[str]]:
+    """The columns of ``targets.csv``: ``(header, columns, printf formats)``, one row per frame and target
+    (the live store, :mod:`optivib.monitor`, keeps the same columns)."""
     displacements = displacements or [None] * len(tracks_list)
     with_mm = any(d is not None for d in displacements)
     extra_names: list[str] = []
@@ -132,8 +140,7 @@ def write_targets_csv(path: str | os.PathLike, tracks_list, displacements=None) 
     formats = ["%d", "%.9g", "%s", "%.6f", "%.6f", "%.6f", "%.6f", "%.6g", "%d", "%s"] + \
         (["%.6f", "%.6f", "%.6g"] if with_mm else []) + \
         ["%.6f" if kinds.get(name, "f") == "f" else "%.6g" for name in extra_names]
-    with atomic_write(path) as f:
-        write_csv_table(f, header, _concat(parts, len(header)), formats)
+    return header, _concat(parts, len(header)), formats
 
 
 def to_jsonable(v):

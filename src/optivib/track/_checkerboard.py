@@ -637,6 +637,7 @@ class CheckerboardTracker(FrameTracker):
         self.frames.append(int(index))
         self.times.append(float(t_s))
         self.results.append(res)
+        self.last_valid = bool(res.valid)
         p = res.raw_p if res.located and np.all(np.isfinite(res.raw_p)) else None
         self.recent.append(p)
         if p is not None:
@@ -671,13 +672,16 @@ class CheckerboardTracker(FrameTracker):
             if res is None or not res.located:
                 res = _lost(n, Reason.NOT_ACQUIRED)
         else:
-            res = tr.process(im, full_org, p_pred, fast=self.results[-1].valid)
+            res = tr.process(im, full_org, p_pred, fast=self.last_valid)
         res.duplicate = self._is_duplicate(im, full_org)
         self.noise.add(res)
         self.lost = not res.located
         if self.lost:
             self.attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else self.attempts
         self._record(fr.index, fr.t_s, res)
+
+    def _forget_recorded(self) -> None:
+        self.frames, self.times, self.results = [], [], []
 
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         tr, results, roi = self.tr, self.results, self.roi

@@ -128,6 +128,7 @@ class CircleTracker(FrameTracker):
             tg.rows.append(_det_row(d, Reason.OK))
         self.frames = [int(first.index)]
         self.times = [float(first.t_s)]
+        self.reference_frame = int(first.index)
         self.shape = img0.shape
         for fr in frames[1:]:
             self.step(fr)
@@ -224,6 +225,11 @@ class CircleTracker(FrameTracker):
         self.frames.append(int(fr.index))
         self.times.append(float(fr.t_s))
 
+    def _forget_recorded(self) -> None:
+        self.frames, self.times = [], []
+        for tg in self.targets:
+            tg.rows = []
+
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         msg = message
         frames, times = self.frames, self.times
@@ -234,7 +240,7 @@ class CircleTracker(FrameTracker):
                         max_diameter_px=self.max_diameter_px, min_axis_ratio=self.min_axis_ratio,
                         subpixel_edges=self.subpixel, max_center_sigma_px=self.max_center_sigma_px,
                         search_px=self.search_px, rois=None if not rois else [list(r) for r in rois],
-                        reference_frame=int(frames[0]), adjustment="Gauss-Helmert ellipse (x0, y0, a, b, phi)",
+                        reference_frame=self.reference_frame, adjustment="Gauss-Helmert ellipse (x0, y0, a, b, phi)",
                         elapsed_s=elapsed)
         out = []
         for tg in self.targets:

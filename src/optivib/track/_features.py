@@ -903,6 +903,12 @@ class FeatureTracker(FrameTracker):
         self.age = np.where(located, 0, self.age + 1)
         self.prev_ok = located
 
+    def _forget_recorded(self) -> None:
+        if self.group:
+            raise OptivibError("grouped features are grouped by their motion over the whole record; a live "
+                               "source needs --roi or --no-group")
+        self.frames, self.times, self.Ps, self.COVs, self.Rs, self.RES, self.REF = [], [], [], [], [], [], []
+
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         tr, ref, count, group = self.tr, self.ref, self.count, self.group
         rois, points_xy, names = self.rois, self.points_xy, self.names

@@ -55,6 +55,22 @@ class FrameTracker(abc.ABC):
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         """The tracks recorded so far, one per target (``truncated``: the source was cut, and why)."""
 
+    @property
+    def n_recorded(self) -> int:
+        """Frames recorded since :meth:`start` or the last :meth:`drain` (every tracker keeps ``frames``)."""
+        return len(self.frames)
+
+    def drain(self) -> list[Tracks]:
+        """The tracks of the frames recorded since the last :meth:`drain` (or since :meth:`start`), which
+        the tracker then forgets: a live source that runs for days keeps its memory bounded.  Needs at
+        least one frame recorded since the last drain."""
+        out = self.finish()
+        self._forget_recorded()
+        return out
+
+    def _forget_recorded(self) -> None:
+        raise NotImplementedError(f"{type(self).__name__} cannot be drained")
+
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
                  progress: Callable[[int, int | None], None] | None = None) -> list[list[Tracks]]:

@@ -1,0 +1,53 @@
+"""A real stream sender for the monitoring tests: a ``.npy`` stack of grey frames, H.264 in MPEG-TS, to a URL.
+
+Run as ``python _sender.py FRAMES.npy URL --fps 50 [--gop 10] [--crf 16]``; paced at the frame rate
+(like a camera), it stops after the last frame (or when the receiver is gone, for TCP).
+"""
+
+import argparse
+import sys
+import time
+
+import av
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("npy")
+    ap.add_argument("url")
+    ap.add_argument("--fps", type=float, default=50.0)
+    ap.add_argument("--gop", type=int, default=10)
+    ap.add_argument("--crf", type=int, default=16)
+    args = ap.parse_args()
+    frames = np.load(args.npy)
+    out = av.open(args.url, "w", format="mpegts")
+    st = out.add_stream("libx264", rate=int(round(args.fps)))
+    st.width, st.height = frames.shape[2], frames.shape[1]
+    st.pix_fmt = "yuv420p"
+    st.options = {"crf": str(args.crf), "preset": "ultrafast", "tune": "zerolatency", "g": str(args.gop),
+                  "keyint_min": str(args.gop)}
+    t0 = time.monotonic()
+    try:
+        for i, im in enumerate(frames):
+            delay = t0 + i / args.fps - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format="gray").reformat(format="yuv420p")
+            vf.pts = i
+            for pkt in st.encode(vf):
+                out.mux(pkt)
+        for pkt in st.encode():
+            out.mux(pkt)
+    except (BrokenPipeError, ConnectionError, av.FFmpegError):
+        return 0
+    finally:
+        try:
+            out.close()
+        except Exception:  # noqa: BLE001 - the receiver may be gone
+            pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
