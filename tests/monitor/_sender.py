@@ -1,7 +1,9 @@
-"""A real stream sender for the monitoring tests: a ``.npy`` stack of grey frames, H.264 in MPEG-TS, to a URL.
+"""A real stream sender for the monitoring tests: a ``.npy`` stack of grey frames, H.264 in MPEG-TS (or
+pushed over RTSP to a listening receiver, for ``rtsp://``), to a URL.
 
 Run as ``python _sender.py FRAMES.npy URL --fps 50 [--gop 10] [--crf 16]``; paced at the frame rate
-(like a camera), it stops after the last frame (or when the receiver is gone, for TCP).
+(like a camera), it stops after the last frame (or when the receiver is gone).  An RTSP receiver
+that is not listening yet is retried for up to 10 s.
 """
 
 import argparse
@@ -21,7 +23,17 @@ def main() -> int:
     ap.add_argument("--crf", type=int, default=16)
     args = ap.parse_args()
     frames = np.load(args.npy)
-    out = av.open(args.url, "w", format="mpegts")
+    rtsp = args.url.startswith("rtsp://")
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            out = av.open(args.url, "w", format="rtsp" if rtsp else "mpegts",
+                          options={"rtsp_transport": "tcp"} if rtsp else {})
+            break
+        except av.FFmpegError:
+            if not rtsp or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
     st = out.add_stream("libx264", rate=int(round(args.fps)))
     st.width, st.height = frames.shape[2], frames.shape[1]
     st.pix_fmt = "yuv420p"

@@ -401,3 +401,23 @@ def test_monitor_yaml_sections_are_checked_together():
         load_monitor_config(doc={"monitor": {"batch_s": 2}})
     with pytest.raises(OptivibError, match="unknown section 'alarm'"):
         load_monitor_config(doc={"alarm": []})
+
+
+def test_a_camera_pushing_rtsp_to_a_listening_monitor(data, tmp_path, capsys):
+    port = _free_port(socket.SOCK_STREAM)
+    store = tmp_path / "rtsp.sqlite"
+    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
+                               f"rtsp://127.0.0.1:{port}/live", "--fps", str(FPS)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        code = main(["-q", "monitor", f"rtsp://127.0.0.1:{port}/live", "--listen", "--board", "3x3", "--store",
+                     str(store), "--idle-stop", "2"])
+        assert sender.wait(30) == 0, sender.stderr.read()
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+    assert code == 0, capsys.readouterr().err
+    s = _samples(store)
+    assert s.shape[0] >= 180 and np.all(np.diff(s[:, 0]) == 1) and s[:, 5].mean() > 0.98
+    ev = [e[0] for e in _query(store, "SELECT kind FROM events")]
+    assert "connect" in ev and ev[-1] == "stop"

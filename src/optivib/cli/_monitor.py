@@ -22,10 +22,12 @@ from ._measure_options import config_from_options, measure_options
               help="A replayed file is delivered at its own frame rate (default: as fast as possible).")
 @click.option("--idle-stop", "idle_stop_s", type=float, metavar="S",
               help="Stop when no frame arrived for S seconds (folders, streams) [default: run until stopped].")
+@click.option("--listen", is_flag=True, default=None,
+              help="rtsp:// SOURCE: wait for a camera that pushes its stream here (be the RTSP server).")
 @click.option("--spectrum-window", "window_s", type=float, metavar="S",
               help="Rolling spectrum window, s of source time [default: 60, or monitor.window_s].")
 @click.pass_context
-def monitor(ctx, source, store_path, config_path, resume, realtime, idle_stop_s, window_s, **options):
+def monitor(ctx, source, store_path, config_path, resume, realtime, idle_stop_s, listen, window_s, **options):
     """Monitor SOURCE into a store: a file (replayed), a folder a camera writes images into, /dev/videoN,
     or a stream (udp://, tcp://, rtsp://, http(s)://).
 
@@ -43,8 +45,8 @@ def monitor(ctx, source, store_path, config_path, resume, realtime, idle_stop_s,
 
     mc = load_monitor_config(config_path)
     config = config_from_options(ctx, config_path, options, base=mc.measure)
-    changes = {k: v for k, v in (("realtime", realtime), ("idle_stop_s", idle_stop_s), ("window_s", window_s))
-               if v is not None}
+    changes = {k: v for k, v in (("realtime", realtime), ("idle_stop_s", idle_stop_s), ("window_s", window_s),
+                                 ("listen", listen)) if v is not None}
     mon = dataclasses.replace(mc.options, **changes)
     sinks = make_sinks(mc.sinks, logging.getLogger("optivib.monitor"))
     quiet = (ctx.obj or {}).get("quiet", 0)

@@ -53,6 +53,10 @@ class MonitorOptions:
         A replayed file is delivered at its own frame rate (else as fast as the tracker goes).
     idle_stop_s : float or None
         Stop when no frame arrived for this long (folders, streams; default: run until stopped).
+    open_timeout_s : float
+        Streams: how long one connection attempt waits for data before it is retried, s.
+    listen : bool
+        ``rtsp://``: wait for a camera that pushes its stream (be the RTSP server).
     """
 
     window_s: float = 60.0
@@ -63,6 +67,7 @@ class MonitorOptions:
     realtime: bool = False
     idle_stop_s: float | None = None
     open_timeout_s: float = 10.0
+    listen: bool = False
 
     def __post_init__(self):
         if not 0 < self.batch_s <= 1.0:
@@ -137,7 +142,7 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
                            "--roi or --no-group")
     geometry = _Geometry(config)
     live = LiveSource(source, fps_hz=config.input.fps_hz, realtime=options.realtime,
-                      idle_stop_s=options.idle_stop_s, open_timeout_s=options.open_timeout_s)
+                      idle_stop_s=options.idle_stop_s, open_timeout_s=options.open_timeout_s, listen=options.listen)
     store = Store(store_path)
     try:
         run_id, start_frame, reference, resumed_from = _open_run(store, live, config, resume)

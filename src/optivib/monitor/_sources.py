@@ -98,16 +98,23 @@ class LiveSource:
         reconnecting a stream with back-off).
     open_timeout_s : float
         Streams: how long one connection attempt may wait for data.
+    listen : bool
+        ``rtsp://`` only: be the server a camera pushes its stream to (FFmpeg's ``rtsp_flags=listen``),
+        instead of connecting to the camera.
     """
 
     def __init__(self, source: str, *, fps_hz: float | None = None, realtime: bool = False,
-                 idle_stop_s: float | None = None, open_timeout_s: float = 10.0, poll_s: float = 0.2):
+                 idle_stop_s: float | None = None, open_timeout_s: float = 10.0, poll_s: float = 0.2,
+                 listen: bool = False):
         self.source = os.fspath(source)
         self.kind = source_kind(self.source)
         self.name = redact(self.source)
         self.fps_hz, self.realtime = fps_hz, realtime
         self.idle_stop_s, self.open_timeout_s, self.poll_s = idle_stop_s, open_timeout_s, poll_s
         self.stop_event = threading.Event()
+        self.listen = bool(listen)
+        if self.listen and not self.source.lower().startswith("rtsp://"):
+            raise OptivibError(f"{self.name}: --listen waits for a camera pushing RTSP; expected an rtsp:// URL")
         if self.kind == "file":
             with open_video(self.source, fps_hz=fps_hz) as v:  # a bad file fails now, before the run
                 self.image_shape = tuple(v.image_shape)
@@ -267,8 +274,13 @@ class LiveSource:
         elif self.source.lower().startswith("rtsp"):
             opts["rtsp_transport"] = "tcp"
         timeout_s = self.open_timeout_s if self.idle_stop_s is None else min(self.open_timeout_s, self.idle_stop_s)
+        timeout = (timeout_s, timeout_s)
+        if self.listen:
+            # FFmpeg's RTSP server waits listen_timeout s for the camera; its interrupt timeout does not mix with it
+            opts = {"rtsp_flags": "listen", "listen_timeout": str(max(int(round(timeout_s)), 1))}
+            timeout = None
         try:
-            container = av.open(self.source, format=fmt, options=opts, timeout=(timeout_s, timeout_s))
+            container = av.open(self.source, format=fmt, options=opts, timeout=timeout)
         except (av.FFmpegError, OSError) as exc:
             raise OptivibError(f"{self.name}: cannot open ({_reason(exc, timeout_s)})") from None
         try:
