@@ -47,8 +47,10 @@ class MonitorOptions:
         Peaks stored per window and series.
     batch_s : float
         Longest time between a frame's arrival and the commit of its samples, s (<= 1).
-    queue_frames : int
-        Frames waiting for the tracker before a live source's frames are dropped.
+    queue_mb : float
+        Frames waiting for the tracker (MB of images; e.g. 256 MB: 870 frames of 640x480, 4 s at 60 frames/s
+        of 1080p) before a live source's frames are dropped.  The queue absorbs the reference's build
+        (about a second) and the tracker's slower frames.
     realtime : bool
         A replayed file is delivered at its own frame rate (else as fast as the tracker goes).
     idle_stop_s : float or None
@@ -63,7 +65,7 @@ class MonitorOptions:
     hop_s: float | None = None
     n_peaks: int = 3
     batch_s: float = 0.25
-    queue_frames: int = 64
+    queue_mb: float = 256.0
     realtime: bool = False
     idle_stop_s: float | None = None
     open_timeout_s: float = 10.0
@@ -76,8 +78,8 @@ class MonitorOptions:
             raise OptivibError(f"monitor.window_s {self.window_s:g}: expected a positive window, s")
         if self.hop_s is not None and not 0 < self.hop_s <= self.window_s:
             raise OptivibError(f"monitor.hop_s {self.hop_s:g}: expected a hop in (0, window_s] s")
-        if int(self.queue_frames) < 1:
-            raise OptivibError(f"monitor.queue_frames {self.queue_frames}: expected at least 1")
+        if not self.queue_mb > 0:
+            raise OptivibError(f"monitor.queue_mb {self.queue_mb:g}: expected a positive size, MB")
         if self.idle_stop_s is not None and not self.idle_stop_s > 0:
             raise OptivibError(f"monitor.idle_stop_s {self.idle_stop_s:g}: expected a positive time, s")
 
@@ -141,6 +143,9 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
         raise OptivibError("--target features: grouping by motion needs the whole record; optivib monitor needs "
                            "--roi or --no-group")
     geometry = _Geometry(config)
+    from ..track._register import warm_up
+
+    warm_up()  # the compiled kernel loaded before the first frame arrives
     live = LiveSource(source, fps_hz=config.input.fps_hz, realtime=options.realtime,
                       idle_stop_s=options.idle_stop_s, open_timeout_s=options.open_timeout_s, listen=options.listen)
     store = Store(store_path)
@@ -217,7 +222,7 @@ class _Loop:
         self.store, self.run_id, self.live, self.tracker = store, run_id, live, tracker
         self.geometry, self.engine, self.rolling, self.sinks = geometry, engine, rolling, sinks
         self.dispatch, self.options, self.on_batch = dispatch, options, on_batch
-        self.q: queue.Queue = queue.Queue(maxsize=int(options.queue_frames))
+        self.q: queue.Queue = queue.Queue()  # frames bounded by their size, below; events always pass
         self.dropped = 0
         self.dropped_reported = 0
         self.events: list = []
@@ -230,21 +235,22 @@ class _Loop:
     def _reader(self, start_frame: int, t0_utc: float) -> None:
         live, q = self.live, self.q
         wait = live.kind == "file" and not self.options.realtime  # a replay waits; a live source drops
+        limit = None
         try:
             for item in live.frames(start_frame, t0_utc):
-                if isinstance(item, LiveFrame) and not wait:
-                    try:
-                        q.put_nowait(item)
-                    except queue.Full:
-                        self.dropped += 1
-                    continue
-                while True:
-                    try:
-                        q.put(item, timeout=0.2)
-                        break
-                    except queue.Full:
-                        if live.stop_event.is_set():
+                if isinstance(item, LiveFrame):
+                    if limit is None:
+                        limit = max(8, int(self.options.queue_mb * 2 ** 20 // max(item.frame.image.nbytes, 1)))
+                    while q.qsize() >= limit:  # (only this thread puts: the size only falls meanwhile)
+                        if not wait:
+                            self.dropped += 1
+                            break
+                        if live.stop_event.wait(0.01):
                             return
+                    else:
+                        q.put(item)
+                    continue
+                q.put(item)
         except BaseException as exc:  # noqa: BLE001 - the main thread reports it
             q.put(("error", exc))
         finally:

@@ -44,7 +44,7 @@ from scipy import ndimage
 
 from ._spline import SUPPORT_HI, SUPPORT_LO, blocks, sample_windows
 
-__all__ = ["WindowSet", "RegistrationResult", "PhaseCache", "register_windows"]
+__all__ = ["WindowSet", "RegistrationResult", "PhaseCache", "register_windows", "select_pixels", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -407,6 +407,17 @@ class PhaseCache:
         B1 = np.stack([e[2] for e in entries])
         self._last = (keys, J1, A1inv, B1)
         return J1, A1inv, B1
+
+
+def warm_up() -> None:
+    """Load the compiled registration loop now (Numba's on-disk cache, ~0.5 s; compiled on the first use
+    after an install), e.g. before a live stream starts, so the first frames do not wait for it."""
+    from ._spline import spline_coefficients
+
+    rng = np.random.default_rng(0)
+    T = ndimage.gaussian_filter(rng.normal(0.0, 50.0, (40, 40)), 1.5) + 128.0
+    ws = WindowSet(spline_coefficients(T), np.zeros(2), np.array([12]), np.array([12]), (15, 15))
+    register_windows(T, ws, np.zeros(2), cache=PhaseCache(select=False))
 
 
 def register_windows(frame: np.ndarray, ws: WindowSet, p0_xy_px: np.ndarray, *, gain0=None, offset0=None,
