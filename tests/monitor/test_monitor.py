@@ -421,3 +421,35 @@ def test_a_camera_pushing_rtsp_to_a_listening_monitor(data, tmp_path, capsys):
     assert s.shape[0] >= 180 and np.all(np.diff(s[:, 0]) == 1) and s[:, 5].mean() > 0.98
     ev = [e[0] for e in _query(store, "SELECT kind FROM events")]
     assert "connect" in ev and ev[-1] == "stop"
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_stops_cleanly_with_the_last_batch_committed(sig, data, tmp_path):
+    import signal as _signal
+
+    store = tmp_path / "c.sqlite"
+    proc = subprocess.Popen([sys.executable, "-m", "optivib.cli.main", "monitor", str(data["video"]), "--board", "3x3",
+                             "--store", str(store), "--realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 60
+        n = 0
+        while time.monotonic() < deadline and proc.poll() is None and n < 50:
+            time.sleep(0.1)
+            try:
+                n = _query(store, "SELECT COUNT(*) FROM samples")[0][0] if store.exists() else 0
+            except sqlite3.OperationalError:
+                n = 0
+        assert n >= 50 and proc.poll() is None
+        proc.send_signal(getattr(_signal, sig))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped (interrupted)" in out
+    run = _query(store, "SELECT status, stop_reason, frames FROM runs")[0]
+    s = _samples(store)
+    assert run[:2] == ("stopped", "interrupted") and run[2] == s.shape[0] >= n
+    assert np.array_equal(s[:, 0], np.arange(s.shape[0]))  # every frame tracked up to the stop is stored
+    assert s.shape[0] < 200  # it did stop early
