@@ -12,6 +12,7 @@ from ._fusion import (FusedPose, Weights, cov_trace_below, fuse, resample, rotat
                       weights_from_reference)
 from ._gma import GMA_ALPHA, gma, gma_rotation, gma_trajectory
 from ._marker import MARKER_KINDS, left_jacobian_so3, marker_dictionary, marker_poses, render_planar_marker
+from ._online import OnlineFusion
 from ._trajectory import Trajectory
 
 __all__ = [
@@ -22,6 +23,6 @@ __all__ = [
     "FrameFit", "LeverArm", "fit_similarity", "align_trajectories", "icp", "lever_arm", "apply_lever_arm",
     "GMA_ALPHA", "gma", "gma_rotation", "gma_trajectory",
     "Weights", "FusedPose", "resample", "weights_from_reference", "weights_from_covariance", "fuse",
-    "cov_trace_below", "rotation_error",
+    "cov_trace_below", "rotation_error", "OnlineFusion",
     "ErrorTable", "pose_errors", "errors_markdown",
 ]
