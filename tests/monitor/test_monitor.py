@@ -453,3 +453,34 @@ def test_ctrl_c_or_sigterm_stops_cleanly_with_the_last_batch_committed(sig, data
     assert run[:2] == ("stopped", "interrupted") and run[2] == s.shape[0] >= n
     assert np.array_equal(s[:, 0], np.arange(s.shape[0]))  # every frame tracked up to the stop is stored
     assert s.shape[0] < 200  # it did stop early
+
+
+def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
+    port = _free_port()
+    store = tmp_path / "lost.sqlite"
+    result = {}
+    mc = load_monitor_config(doc={"target": {"board": "3x3"},
+                                  "alarms": [{"name": "lost", "target": "marker", "invalid_for_s": 1.0}]})
+
+    def monitor():
+        result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, mc.measure,
+                                    MonitorOptions(idle_stop_s=3.0, open_timeout_s=10), alarms=mc.alarms)
+
+    th = threading.Thread(target=monitor, daemon=True)
+    th.start()
+    time.sleep(1.0)
+    np.save(tmp_path / "short.npy", data["frames"][:100])
+    sender = subprocess.run([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "short.npy"),
+                             f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
+                            capture_output=True, text=True, timeout=60)
+    assert sender.returncode == 0, sender.stderr
+    th.join(30)
+    assert not th.is_alive() and result["res"].status == "stopped"
+    rows = _query(store, "SELECT state, t_s, value FROM alarms WHERE rule = 'lost'")
+    t_last = _query(store, "SELECT MAX(t_s) FROM samples")[0][0]
+    # raised once, 1 s after the last frame the alarms saw (checked every 0.125 s), while no frame arrived; the
+    # stream's last frames are held by the MPEG-TS demuxer until the stream ends, so they may come after the raise
+    # (stored, but not un-raising the alarm): the last stored frame is up to 3 frames later than that one
+    assert len(rows) == 1 and rows[0][0] == "raised"
+    assert 1.0 <= rows[0][2] <= 1.0 + 0.3  # seconds without a valid sample when raised
+    assert 1.0 - 3 / FPS <= rows[0][1] - t_last <= 1.0 + 0.3

@@ -230,6 +230,10 @@ class _Loop:
         self.last_committed = store.last_frame(run_id)
         self.stored = 0
         self.shape = None
+        self.targets: list[str] = []        # the targets seen so far
+        self.last_frame = None              # (arrival_s, t_s) of the last frame
+        self.silence_changes: list = []     # alarm changes while no frame arrives
+        self.silence_t = -np.inf            # the time the alarms have been told about without frames
 
     # -- the reader thread ----------------------------------------------------------------------
     def _reader(self, start_frame: int, t0_utc: float) -> None:
@@ -306,6 +310,9 @@ class _Loop:
                     elif self._check_shape(fr):
                         self.arrival[fr.index] = (item.arrival_s, item.t_utc)
                         self.tracker.step(fr)
+                    self.last_frame = (item.arrival_s, fr.t_s)
+                elif item == "idle" and started:
+                    self._silence()
                 now = time.monotonic()
                 if started and now - last_flush >= self.options.batch_s:
                     self._flush()
@@ -362,6 +369,20 @@ class _Loop:
         log.warning("%s: frame %d has shape %s, expected %s; skipped", self.live.name, fr.index, shape, self.shape)
         return False
 
+    def _silence(self) -> None:
+        """No frame for a while from a stream or device (down, or its camera stopped): the time, which for
+        them is the arrival clock, goes on for the alarms with no valid sample, so that ``lost`` rules
+        raise during the outage."""
+        if self.last_frame is None or self.tracker.n_recorded or self.live.kind not in ("stream", "device"):
+            return
+        arrival, t_last = self.last_frame
+        idle = time.monotonic() - arrival
+        if idle < self.options.batch_s:
+            return
+        self.silence_t = t_last + idle
+        for name in self.targets:
+            self.silence_changes += self.engine.update(name, self.silence_t, time.time(), {}, False)
+
     def _take_events(self) -> list:
         ev = self.events
         self.events = []
@@ -392,6 +413,8 @@ class _Loop:
                 table["latency_s"] = now - arr[:, 0]
                 samples = table
                 changes, peaks_rows = self._alarms_and_peaks(table)
+        changes = self.silence_changes + changes
+        self.silence_changes = []
         events = self._take_events()
         if samples is None and not events and not changes:
             return
@@ -412,11 +435,15 @@ class _Loop:
         numeric = [k for k in table if k not in ("target", "reason", "frame")]
         unit = "mm" if "dy_mm" in table else "px"
         for name in dict.fromkeys(targets.tolist()):
+            if name not in self.targets:
+                self.targets.append(name)
             m = targets == name
             t_s, t_utc = table["t_s"][m].astype(float), table["t_utc"][m].astype(float)
             valid = table["valid"][m].astype(bool)
             cols = {k: np.asarray(table[k][m], float) for k in numeric}
             for i in range(t_s.size):
+                if t_s[i] <= self.silence_t:  # (a frame held back by the stream: the alarms' time has passed it)
+                    continue
                 changes += self.engine.update(name, float(t_s[i]), float(t_utc[i]),
                                               {k: float(v[i]) for k, v in cols.items()}, bool(valid[i]))
             for axis in ("dx", "dy"):

@@ -288,7 +288,9 @@ class LiveSource:
             if not streams:
                 raise OptivibError(f"{self.name}: no video stream")
             stream = streams[0]
-            stream.thread_type = "AUTO"
+            # slice threads only: frame threads hold frames back (a frame of delay per thread, and the last
+            # frames of a stream that stops until the connection times out)
+            stream.thread_type = "SLICE"
             yield "event", SourceEvent("connect", f"{self.name}: {stream.codec_context.name} "
                                                   f"{stream.codec_context.width}x{stream.codec_context.height}")
             pts0 = seg_t0 = None
