@@ -7,6 +7,10 @@ motion, noise sigma 2, :mod:`optivib.synth`) is sent as a camera would, paced at
   (``tests/monitor/_sender.py``), received by ``optivib monitor udp://...`` in another process;
 * ``replay``: the same frames as a lossless file, ``optivib monitor FILE --realtime``.
 
+* ``kill -9``: the replay killed (SIGKILL) half-way, then the same command with ``--resume``: rows
+  before the kill and after the resume, duplicates, missing frames, and the largest difference from
+  the uninterrupted replay.
+
 For each, from the store: frames stored, frames dropped (the tracker fell behind the queue), the
 processing latency (a frame's arrival to the commit that makes its row readable) as percentiles of
 the frames after the reference (``runs.latency_*``), and the error of the stored displacement
@@ -96,6 +100,37 @@ def run_replay(d: Path, video: Path, truth) -> dict:
     return {"mode": "file replayed --realtime (ffv1)", **result(store, truth), "sent": int(truth.shape[0])}
 
 
+def run_kill_resume(d: Path, video: Path, truth, seconds: float) -> dict:
+    import os
+    import signal
+
+    store = d / "kill.sqlite"
+    cmd = monitor_cmd(str(video), store, [])
+    proc = subprocess.Popen(cmd + ["--realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(2.0 + seconds / 2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    db = sqlite3.connect(store)
+    before = db.execute("SELECT COUNT(*) FROM samples").fetchone()[0]
+    db.close()
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
+    if r.returncode:
+        raise SystemExit(f"resume failed: {r.stderr[-300:]}")
+    db = sqlite3.connect(store)
+    rows, distinct = db.execute("SELECT COUNT(*), COUNT(DISTINCT frame) FROM samples").fetchone()
+    frames = np.array([f for (f,) in db.execute("SELECT frame FROM samples ORDER BY frame")])
+    ours = np.array(db.execute("SELECT dx_px, dy_px FROM samples ORDER BY frame").fetchall(), float)
+    db.close()
+    ref = sqlite3.connect(d / "replay.sqlite")
+    theirs = np.array(ref.execute("SELECT dx_px, dy_px FROM samples ORDER BY frame").fetchall(), float)
+    ref.close()
+    missing = int(truth.shape[0] - np.unique(frames).size)
+    return {"mode": "kill -9 half-way, then --resume", "rows_before_kill": int(before), "rows_after_resume": int(rows),
+            "duplicates": int(rows - distinct), "missing_frames": missing,
+            "max_diff_from_uninterrupted_px": float(np.nanmax(np.abs(ours - theirs))) if ours.shape == theirs.shape
+            else None}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="length of the stream, s (default 30)")
@@ -108,6 +143,7 @@ def main() -> int:
         truth = sc.target_xy_px(0)
         truth = truth - truth[0]
         rows = [run_udp(d, truth, args.seconds), run_replay(d, video, truth)]
+        kill = run_kill_resume(d, video, truth, args.seconds)
     ms = lambda v: "-" if v is None else f"{1e3 * v:.0f}"  # noqa: E731
     print(f"\noptivib monitor: 640x480 at {FPS:g} frames/s, one 4x4 checkerboard (20 px squares), "
           f"{args.seconds:g} s; latency = arrival to commit (readable in the store), frames after the reference")
@@ -120,8 +156,12 @@ def main() -> int:
                         for r in rows]))
     print("udp: frames before the first key frame the receiver sees (GOP 10) are not decodable; stored = sent "
           "minus those")
+    print("\n" + format_table(["mode", "rows before kill", "rows after resume", "duplicates", "missing frames",
+                               "max |diff| px vs uninterrupted"],
+                              [[kill["mode"], kill["rows_before_kill"], kill["rows_after_resume"], kill["duplicates"],
+                                kill["missing_frames"], f"{kill['max_diff_from_uninterrupted_px']:.2e}"]]))
     out = metadata("bench_monitor", vars(args))
-    out.update(load_average={"start": load0, "end": load_average()}, results=rows)
+    out.update(load_average={"start": load0, "end": load_average()}, results=rows, kill_resume=kill)
     write_json(args.json, out)
     print(f"wrote {args.json}")
     return 0
