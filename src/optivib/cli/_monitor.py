@@ -50,7 +50,7 @@ def monitor(ctx, source, store_path, config_path, resume, realtime, idle_stop_s,
     mon = dataclasses.replace(mc.options, **changes)
     sinks = make_sinks(mc.sinks, logging.getLogger("optivib.monitor"))
     quiet = (ctx.obj or {}).get("quiet", 0)
-    res = run_monitor(source, store_path, config, mon, alarms=mc.alarms, sinks=sinks, resume=resume)
+    res = run_monitor(source, store_path, config, mon, alarms=mc.alarms, sinks=sinks, fusion=mc.fusion, resume=resume)
     if not quiet:
         lat = res.latency_s
         pct = ("" if lat.get("p50") is None else

@@ -5,7 +5,8 @@ spectrum peaks, alarms (``optivib monitor``).
 (:mod:`optivib.monitor._store`, schema in its docstring and the README), :class:`LiveSource` the
 sources, :func:`parse_alarms`/:func:`parse_sinks` the rules and where their changes go, and
 :func:`load_monitor_config` reads ``monitor.yaml``: the sections of :mod:`optivib.config` plus
-``monitor`` (:class:`MonitorOptions`), ``alarms`` and ``sinks``.
+``monitor`` (:class:`MonitorOptions`), ``alarms``, ``sinks`` and ``fusion`` (pose sources fused online,
+:mod:`optivib.monitor._poses`).
 """
 
 from __future__ import annotations
@@ -26,17 +27,19 @@ __all__ = ["run_monitor", "MonitorOptions", "MonitorResult", "Store", "SCHEMA_VE
            "AlarmEngine", "AlarmChange", "parse_alarms", "parse_sinks", "make_sinks", "RollingPeaks",
            "MonitorConfig", "load_monitor_config"]
 
-_MONITOR_SECTIONS = ("monitor", "alarms", "sinks")
+_MONITOR_SECTIONS = ("monitor", "alarms", "sinks", "fusion")
 
 
 @dataclass(frozen=True)
 class MonitorConfig:
-    """Everything ``monitor.yaml`` holds: the measurement, the loop's options, alarm rules and sinks."""
+    """Everything ``monitor.yaml`` holds: the measurement, the loop's options, alarm rules, sinks and the
+    online pose fusion (:mod:`optivib.monitor._poses`; None without a ``fusion`` section)."""
 
     measure: MeasureConfig
     options: MonitorOptions
     alarms: tuple
     sinks: list
+    fusion: object = None
 
 
 def load_monitor_config(path=None, doc: dict | None = None) -> MonitorConfig:
@@ -80,4 +83,7 @@ def load_monitor_config(path=None, doc: dict | None = None) -> MonitorConfig:
         options = MonitorOptions(**mon)
     except OptivibError as exc:
         raise OptivibError(f"{where}: {exc}") from None
-    return MonitorConfig(measure, options, parse_alarms(doc.get("alarms"), where), parse_sinks(doc.get("sinks"), where))
+    from ._poses import parse_fusion
+
+    return MonitorConfig(measure, options, parse_alarms(doc.get("alarms"), where), parse_sinks(doc.get("sinks"), where),
+                         parse_fusion(doc.get("fusion"), where))

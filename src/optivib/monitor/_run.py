@@ -102,7 +102,7 @@ class _Stop(Exception):
 
 
 def run_monitor(source: str, store_path, config: MeasureConfig, options: MonitorOptions | None = None, *,
-                alarms=(), sinks=(), resume: bool = False, stop_event: threading.Event | None = None,
+                alarms=(), sinks=(), fusion=None, resume: bool = False, stop_event: threading.Event | None = None,
                 on_batch=None) -> MonitorResult:
     """Monitor ``source`` into the store at ``store_path`` until the source ends or is stopped.
 
@@ -118,6 +118,9 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
     options : MonitorOptions
     alarms : sequence of alarm rules (:func:`optivib.monitor.parse_alarms`)
     sinks : sequence of sinks (:func:`optivib.monitor.make_sinks`), given each alarm change after its commit
+    fusion : FusionSpec, optional
+        Pose sources fused online while the run goes (:mod:`optivib.monitor._poses`): the ``poses``
+        table, and ``HALT`` as the alarm ``fusion-halt``.
     resume : bool
         Continue the last run of this source (see the module docstring).
     stop_event : threading.Event, optional
@@ -152,9 +155,16 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
     try:
         run_id, start_frame, reference, resumed_from = _open_run(store, live, config, resume)
         tracker = config.tracker(source_name=live.name)
+        poses = None
+        if fusion is not None:
+            from ._poses import PoseFusion
+
+            done = store.query("SELECT MAX(t_s) FROM poses WHERE run_id = ?", (run_id,))[0][0]
+            poses = PoseFusion(fusion, after_t_s=done)
         engine = AlarmEngine(alarms)
         rolling = RollingPeaks(options.window_s, options.hop_s, options.n_peaks)
         loop = _Loop(store, run_id, live, tracker, geometry, engine, rolling, sinks, dispatch, options, on_batch)
+        loop.poses = poses
         return loop.run(start_frame, reference, resumed_from, stop_event)
     finally:
         store.close()
@@ -234,6 +244,7 @@ class _Loop:
         self.last_frame = None              # (arrival_s, t_s) of the last frame
         self.silence_changes: list = []     # alarm changes while no frame arrives
         self.silence_t = -np.inf            # the time the alarms have been told about without frames
+        self.poses = None                   # a PoseFusion, when pose sources are configured
 
     # -- the reader thread ----------------------------------------------------------------------
     def _reader(self, start_frame: int, t0_utc: float) -> None:
@@ -334,7 +345,7 @@ class _Loop:
         finally:
             try:
                 if started and status != "failed":
-                    self._flush()
+                    self._flush(final=True)
                 elif self.events:
                     self.store.write_batch(self.run_id, None, events=self._take_events())
             finally:
@@ -392,12 +403,13 @@ class _Loop:
             self.dropped_reported = self.dropped
         return ev
 
-    def _flush(self) -> None:
+    def _flush(self, final: bool = False) -> None:
         from ..io._tables import targets_table
 
         samples = None
         changes: list = []
         peaks_rows: list = []
+        pose_rows: list = []
         if self.tracker.n_recorded:
             tracks_list, disps = self.geometry(self.tracker.drain())
             header, cols, _ = targets_table(tracks_list, disps)
@@ -415,10 +427,14 @@ class _Loop:
                 changes, peaks_rows = self._alarms_and_peaks(table)
         changes = self.silence_changes + changes
         self.silence_changes = []
+        if self.poses is not None:
+            pose_rows, pose_changes = self.poses.poll(self.events, final=final)
+            changes += pose_changes
         events = self._take_events()
-        if samples is None and not events and not changes:
+        if samples is None and not events and not changes and not pose_rows:
             return
-        n = self.store.write_batch(self.run_id, samples, alarms=changes, events=events, peaks=peaks_rows)
+        n = self.store.write_batch(self.run_id, samples, alarms=changes, events=events, peaks=peaks_rows,
+                                   poses=pose_rows)
         if samples is not None:
             self.last_committed = int(samples["frame"].max())
             self.stored += len(np.unique(samples["frame"]))

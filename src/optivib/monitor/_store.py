@@ -26,6 +26,10 @@ Tables (schema version :data:`SCHEMA_VERSION`; the README's *Monitoring* section
 ``alarms``
     ``run_id, t_s, t_utc, target, rule, kind, state`` (``raised``/``cleared``), ``value, threshold,
     message``.
+``poses``
+    The online fusion of pose sources (``fusion`` in ``monitor.yaml``): ``run_id, t_s, x_m, y_m,
+    z_m, qx, qy, qz, qw, state`` (``FUSED``, ``A+B``, ``<NAME>_ONLY``, ``HALT``), ``sigma_x_m ...
+    sigma_rz_rad, sources``; key ``(run_id, t_s)``.
 ``events``
     ``run_id, t_utc, kind, frame, detail``: connects, disconnects, gaps, dropped frames, resumes,
     stops.
@@ -99,6 +103,10 @@ CREATE TABLE alarms (
     id INTEGER PRIMARY KEY, run_id INTEGER NOT NULL REFERENCES runs(run_id), t_s REAL, t_utc REAL NOT NULL,
     target TEXT NOT NULL, rule TEXT NOT NULL, kind TEXT NOT NULL, state TEXT NOT NULL, value REAL,
     threshold REAL, message TEXT);
+CREATE TABLE poses (
+    run_id INTEGER NOT NULL REFERENCES runs(run_id), t_s REAL NOT NULL, x_m REAL, y_m REAL, z_m REAL,
+    qx REAL, qy REAL, qz REAL, qw REAL, state TEXT NOT NULL, sigma_x_m REAL, sigma_y_m REAL, sigma_z_m REAL,
+    sigma_rx_rad REAL, sigma_ry_rad REAL, sigma_rz_rad REAL, sources TEXT, PRIMARY KEY (run_id, t_s)) WITHOUT ROWID;
 CREATE TABLE events (
     id INTEGER PRIMARY KEY, run_id INTEGER NOT NULL REFERENCES runs(run_id), t_utc REAL NOT NULL,
     kind TEXT NOT NULL, frame INTEGER, detail TEXT);
@@ -282,13 +290,14 @@ class Store:
 
     # -- batches --------------------------------------------------------------------------------
     def write_batch(self, run_id: int, samples: dict | None = None, *, alarms: Iterable = (),
-                    events: Iterable = (), peaks: Iterable = ()) -> int:
+                    events: Iterable = (), peaks: Iterable = (), poses: Iterable = ()) -> int:
         """Commit one batch in one transaction; returns the number of sample rows.
 
         ``samples``: columns (equal-length sequences) ``target, frame, t_s, t_utc, latency_s`` and any of
         :data:`SAMPLE_COLUMNS` (``targets.csv`` names are mapped by :func:`store_column`);
         ``alarms``: :class:`~optivib.monitor._alarms.AlarmChange`; ``events``: ``(kind, frame, detail)``;
-        ``peaks``: ``(target, column, t_start_s, t_end_s, rank, f_hz, amplitude, unit)``.
+        ``peaks``: ``(target, column, t_start_s, t_end_s, rank, f_hz, amplitude, unit)``; ``poses``: ``(t_s, x_m,
+        y_m, z_m, qx, qy, qz, qw, state, 6 sigmas, sources)``.
         """
         now = time.time()
         n = 0
@@ -315,6 +324,9 @@ class Store:
                            'rank, f_hz, amplitude, unit) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)',
                            [(run_id, t, c, _f(a), _f(b), now, int(k), _f(f), _f(amp), u)
                             for t, c, a, b, k, f, amp, u in peaks])
+            db.executemany("INSERT INTO poses VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                           [(run_id, float(r[0]), *(_f(v) for v in r[1:8]), r[8], *(_f(v) for v in r[9:15]), r[15])
+                            for r in poses])
         return n
 
     def add_event(self, run_id: int, kind: str, detail: str, frame: int | None = None) -> None:
