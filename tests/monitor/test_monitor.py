@@ -186,7 +186,8 @@ def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
     # against the truth, with the frame offset of the first decoded frame found by least squares
     truth = scene.target_xy_px(0)
     truth = truth - truth[0]
-    best = min(range(0, truth.shape[0] - s.shape[0] + 1), key=lambda k: np.nanmean((s[:, 1] - truth[k:k + s.shape[0], 0]) ** 2))
+    n = s.shape[0]
+    best = min(range(0, truth.shape[0] - n + 1), key=lambda k: np.nanmean((s[:, 1] - truth[k:k + n, 0]) ** 2))
     err = s[:, 1:3] - truth[best:best + s.shape[0]]
     err -= np.nanmean(err, axis=0)  # the datum: the stream's first frames are not the file's
     # H.264 at crf 16 on a 16 px board: compression error ~0.01-0.03 px (README), far below 0.1 px
@@ -293,8 +294,10 @@ sinks:
         assert len(t) >= 8 and np.allclose(np.diff(t), 1 / F_HZ[1], atol=0.03)
         states = [r[1] for r in tip]
         assert all(a != b for a, b in zip(states, states[1:]))  # raised, cleared, raised, ...: one per excursion
-        assert all(r[3] > above for r in tip if r[1] == "raised") and all(r[3] < clear for r in tip if r[1] == "cleared")
-        assert ("mode-shift", "raised") in [(r[0], r[1]) for r in rows]  # 3.1 Hz is 6.9 % above 2.9 Hz (inside the 20 % search band)
+        assert all(r[3] > above for r in tip if r[1] == "raised")
+        assert all(r[3] < clear for r in tip if r[1] == "cleared")
+        # 3.1 Hz is 6.9 % above 2.9 Hz (inside the 20 % search band)
+        assert ("mode-shift", "raised") in [(r[0], r[1]) for r in rows]
         deadline = time.monotonic() + 10
         while len(_Hook.received) < len(rows) and time.monotonic() < deadline:
             time.sleep(0.05)
