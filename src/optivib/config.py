@@ -326,13 +326,7 @@ class MeasureConfig:
             raise OptivibError(f"{where}: unknown section {unknown[0]!r} (expected {', '.join(_SECTIONS)})")
         parts = {}
         for name, sec in _SECTIONS.items():
-            values = data.get(name) or {}
-            if not isinstance(values, dict):
-                raise OptivibError(f"{where}: {name}: expected a mapping of keys, got {values!r}")
-            keys = {f.name for f in dataclasses.fields(sec)}
-            bad = sorted(set(map(str, values)) - keys)
-            if bad:
-                raise OptivibError(f"{where}: unknown key {name}.{bad[0]} (expected one of {', '.join(sorted(keys))})")
+            values = section_keys(data.get(name), name, sec, where)
             try:
                 parts[name] = sec(**values)
             except OptivibError as exc:
@@ -457,13 +451,31 @@ class MeasureConfig:
                               names=names, source_name=source_name)
 
 
-def load_config(path) -> MeasureConfig:
-    """A :class:`MeasureConfig` from a YAML file of sections, or from a ``run.json`` (its ``config``).
+def section_keys(values, name: str, cls, where: str) -> dict:
+    """The mapping of section ``name`` (None: empty), its keys checked against the fields of the dataclass ``cls``.
 
     Raises
     ------
     OptivibError
-        The file cannot be read or parsed, or a key or value is wrong (one line naming the file).
+        Not a mapping, or a key that is not a field (naming ``where`` and ``name.key``).
+    """
+    values = values or {}
+    if not isinstance(values, dict):
+        raise OptivibError(f"{where}: {name}: expected a mapping of keys, got {values!r}")
+    keys = {f.name for f in dataclasses.fields(cls)}
+    bad = sorted(set(map(str, values)) - keys)
+    if bad:
+        raise OptivibError(f"{where}: unknown key {name}.{bad[0]} (expected one of {', '.join(sorted(keys))})")
+    return values
+
+
+def read_config_file(path):
+    """The parsed YAML of a configuration file; of a ``run.json``, its ``config`` (the run's own).
+
+    Raises
+    ------
+    OptivibError
+        The file is missing or cannot be parsed (one line naming it).
     """
     import yaml
 
@@ -476,4 +488,15 @@ def load_config(path) -> MeasureConfig:
         raise OptivibError(f"{path}: cannot read the configuration ({str(exc).splitlines()[0]})") from None
     if isinstance(doc, dict) and "config" in doc and "versions" in doc:  # a run.json
         doc = doc["config"]
-    return MeasureConfig.from_dict(doc, str(path))
+    return doc
+
+
+def load_config(path) -> MeasureConfig:
+    """A :class:`MeasureConfig` from a YAML file of sections, or from a ``run.json`` (its ``config``).
+
+    Raises
+    ------
+    OptivibError
+        The file cannot be read or parsed, or a key or value is wrong (one line naming the file).
+    """
+    return MeasureConfig.from_dict(read_config_file(path), str(path))

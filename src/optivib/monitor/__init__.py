@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 from .._errors import OptivibError
-from ..config import MeasureConfig
+from ..config import MeasureConfig, read_config_file, section_keys
 from ._alarms import AlarmChange, AlarmEngine, make_sinks, parse_alarms, parse_sinks
 from ._rolling import RollingPeaks
 from ._run import MonitorOptions, MonitorResult, run_monitor
@@ -50,29 +49,14 @@ def load_monitor_config(path=None, doc: dict | None = None) -> MonitorConfig:
     OptivibError
         Unreadable file, unknown section or key, impossible rule (one line naming the file and key).
     """
-    import yaml
-
     where = str(path) if path is not None else "config"
     if doc is None and path is not None:
-        try:
-            doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise OptivibError(f"{path}: no such configuration file") from None
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise OptivibError(f"{path}: cannot read the configuration ({str(exc).splitlines()[0]})") from None
+        doc = read_config_file(path)
     doc = {} if doc is None else doc
     if not isinstance(doc, dict):
         raise OptivibError(f"{where}: expected a mapping of sections")
-    if "config" in doc and "versions" in doc:  # a run.json of optivib track
-        doc = doc["config"]
     measure = MeasureConfig.from_dict({k: v for k, v in doc.items() if k not in _MONITOR_SECTIONS}, where)
-    mon = doc.get("monitor") or {}
-    if not isinstance(mon, dict):
-        raise OptivibError(f"{where}: monitor: expected a mapping of keys")
-    keys = {f.name for f in dataclasses.fields(MonitorOptions)}
-    bad = sorted(set(map(str, mon)) - keys)
-    if bad:
-        raise OptivibError(f"{where}: unknown key monitor.{bad[0]} (expected one of {', '.join(sorted(keys))})")
+    mon = section_keys(doc.get("monitor"), "monitor", MonitorOptions, where)
     for k, v in mon.items():
         f = next(f for f in dataclasses.fields(MonitorOptions) if f.name == k)
         kind = bool if f.type in ("bool",) else (int if f.type == "int" else float)
