@@ -487,3 +487,76 @@ def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
     assert len(rows) == 1 and rows[0][0] == "raised"
     assert 1.0 <= rows[0][2] <= 1.0 + 0.3  # seconds without a valid sample when raised
     assert 1.0 - 3 / FPS <= rows[0][1] - t_last <= 1.0 + 0.3
+
+
+def test_a_stream_killed_and_resumed_continues_as_a_new_segment_with_the_gap_recorded(data, tmp_path):
+    port = _free_port()
+    store = tmp_path / "seg.sqlite"
+    np.save(tmp_path / "long.npy", np.concatenate([data["frames"]] * 3))  # 12 s at 50 frames/s
+    cmd = [sys.executable, "-m", "optivib.cli.main", "-q", "monitor", f"udp://127.0.0.1:{port}", "--board", "3x3",
+           "--store", str(store), "--idle-stop", "2"]
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(1.5)
+    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "long.npy"),
+                               f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 30
+        n = 0
+        while time.monotonic() < deadline and n < 100:
+            time.sleep(0.1)
+            try:
+                n = _query(store, "SELECT COUNT(*) FROM samples")[0][0] if store.exists() else 0
+            except sqlite3.OperationalError:
+                n = 0
+        first.kill()
+        first.wait(10)
+        before = _samples(store)
+        time.sleep(1.0)  # the camera goes on sending; these frames are lost: a gap
+        r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+    finally:
+        for p in (first, sender):
+            if p.poll() is None:
+                p.kill()
+    after = _samples(store)
+    assert before.shape[0] >= 100
+    np.testing.assert_array_equal(after[:before.shape[0]], before)  # the committed rows untouched
+    # numbering goes on after the last stored frame, once each; the second segment's time after the gap
+    assert np.all(np.diff(after[:, 0]) == 1) and after.shape[0] > before.shape[0] + 100
+    k = before.shape[0]
+    assert after[k, 6] - after[k - 1, 6] > 1.0
+    assert after[k:, 5].mean() > 0.98  # the same reference (the stored template): the marker found again
+    ev = _query(store, "SELECT kind, detail FROM events ORDER BY id")
+    kinds = [e[0] for e in ev]
+    assert kinds.count("resume") == 1 and kinds.count("gap") == 1
+    gap = next(d for kd, d in ev if kd == "gap")
+    assert "new segment" in gap
+    assert _query(store, "SELECT segments, status FROM runs") == [(2, "stopped")]
+
+
+def test_a_stream_that_never_sends_a_decodable_frame_is_retried_and_stops_when_idle(tmp_path):
+    port = _free_port()
+    store = tmp_path / "junk.sqlite"
+    stop = threading.Event()
+
+    def junk():  # UDP datagrams of random bytes: nothing FFmpeg can demux
+        rng = np.random.default_rng(0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.is_set():
+                s.sendto(rng.integers(0, 256, 1316, dtype=np.uint8).tobytes(), ("127.0.0.1", port))
+                time.sleep(0.002)
+
+    th = threading.Thread(target=junk, daemon=True)
+    th.start()
+    try:
+        t0 = time.monotonic()
+        res = run_monitor(f"udp://127.0.0.1:{port}", store, _config(),
+                          MonitorOptions(idle_stop_s=3.0, open_timeout_s=1.0))
+    finally:
+        stop.set()
+        th.join(5)
+    assert time.monotonic() - t0 < 20
+    assert res.status == "stopped" and res.frames_stored == 0 and "no frame for 3 s" in res.stop_reason
+    ev = _query(store, "SELECT kind, detail FROM events ORDER BY id")
+    assert sum(k == "disconnect" for k, _ in ev) >= 1
