@@ -1,21 +1,15 @@
 """``optivib monitor`` end to end with real parts: a replayed file, kill -9 and resume of a real process,
-a UDP MPEG-TS stream from a real sender, a folder a writer fills, alarms to a real HTTP server, bad input.
-
-Every network test talks to 127.0.0.1 only, is bounded in time and stops by itself.
-"""
+a folder a writer fills, alarms to a real HTTP server, Ctrl-C, bad input."""
 
 from __future__ import annotations
 
-import csv
 import http.server
 import json
-import socket
 import sqlite3
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -23,64 +17,9 @@ import pytest
 
 from optivib import OptivibError
 from optivib.cli.main import main
-from optivib.config import MeasureConfig, ScaleConfig, TargetConfig
 from optivib.monitor import MonitorOptions, Store, load_monitor_config, run_monitor
-from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_video
+from _helpers import F_HZ, FPS, SCALE, _config, _query, _samples
 
-FPS = 50.0
-SCALE = 0.5  # mm/px
-F_HZ = (2.0, 3.1)
-HERE = Path(__file__).resolve().parent
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return Scene((240, 320), (CheckerboardTarget((160.3, 120.2), square_px=16.0,
-                                                 trajectory=sinusoid((0.8, 0.5), F_HZ)),),
-                 n_frames=200, fps_hz=FPS, noise_sigma=2.0, blur_sigma_px=0.8, seed=3)
-
-
-@pytest.fixture(scope="module")
-def data(scene, tmp_path_factory):
-    d = tmp_path_factory.mktemp("monitor")
-    video = Path(write_video(scene, d / "clip.mkv", codec="ffv1", pix_fmt="gray"))
-    frames = np.stack([np.asarray(f.image) for f in scene.frames()]).astype(np.uint8)
-    np.save(d / "frames.npy", frames)
-    # the reference result: optivib track on the same file
-    assert main(["-q", "track", str(video), "--board", "3x3", "--scale", str(SCALE), "-o", str(d / "track")]) == 0
-    with open(d / "track" / "targets.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    track = {k: np.array([float(r[k]) for r in rows]) for k in ("frame", "dx_px", "dy_px", "sigma_px", "dy_mm")}
-    return {"dir": d, "video": video, "npy": d / "frames.npy", "frames": frames, "track": track}
-
-
-def _samples(store, run_id=None):
-    db = sqlite3.connect(store)
-    q = "SELECT frame, dx_px, dy_px, sigma_px, dy_mm, valid, t_s, t_utc, latency_s FROM samples"
-    rows = db.execute(q + ("" if run_id is None else f" WHERE run_id = {int(run_id)}") + " ORDER BY frame").fetchall()
-    db.close()
-    return np.array(rows, dtype=float).reshape(-1, 9)
-
-
-def _query(store, sql, params=()):
-    db = sqlite3.connect(store)
-    try:
-        return db.execute(sql, params).fetchall()
-    finally:
-        db.close()
-
-
-def _free_port(kind=socket.SOCK_DGRAM):
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config():
-    return MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=SCALE))
-
-
-# -- a replayed file --------------------------------------------------------------------------------
 
 def test_replayed_file_gives_the_numbers_of_optivib_track_and_the_true_frequencies(data, tmp_path, capsys):
     store = tmp_path / "s.sqlite"
@@ -108,8 +47,6 @@ def test_replayed_file_gives_the_numbers_of_optivib_track_and_the_true_frequenci
     cfg = json.loads(_query(store, "SELECT config FROM runs")[0][0])
     assert cfg["target"]["board"] == [3, 3] and cfg["scale"]["mm_per_px"] == SCALE
 
-
-# -- kill -9 and resume ------------------------------------------------------------------------------
 
 def test_kill_9_then_resume_loses_nothing_and_stores_nothing_twice(data, tmp_path):
     store = tmp_path / "k.sqlite"
@@ -155,51 +92,6 @@ def test_kill_9_then_resume_loses_nothing_and_stores_nothing_twice(data, tmp_pat
     assert _query(store, "SELECT status, frames, segments FROM runs") == [("stopped", 200, 2)]
 
 
-# -- a real UDP MPEG-TS stream -----------------------------------------------------------------------
-
-def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
-    port = _free_port()
-    store = tmp_path / "u.sqlite"
-    result = {}
-
-    def monitor():
-        result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, _config(),
-                                    MonitorOptions(idle_stop_s=1.5, open_timeout_s=10, window_s=2.0))
-
-    th = threading.Thread(target=monitor, daemon=True)
-    th.start()
-    time.sleep(1.0)  # the monitor listens before the camera starts sending
-    sender = subprocess.run([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
-                             f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
-                            capture_output=True, text=True, timeout=60)
-    assert sender.returncode == 0, sender.stderr
-    th.join(30)
-    assert not th.is_alive()
-    res = result["res"]
-    assert res.status == "stopped" and "no frame for 1.5 s" in res.stop_reason
-    s = _samples(store)
-    # the receiver joins at the first key frame (every 10 frames); nothing after it is lost on loopback
-    assert s.shape[0] >= 180 and np.all(np.diff(s[:, 0]) == 1)
-    assert s[:, 5].mean() > 0.98
-    # frames arrive in real time: t_s steps of 1/fps (arrival clock, within 30 ms of jitter)
-    assert abs(np.median(np.diff(s[:, 6])) - 1 / FPS) < 0.003
-    # against the truth, with the frame offset of the first decoded frame found by least squares
-    truth = scene.target_xy_px(0)
-    truth = truth - truth[0]
-    n = s.shape[0]
-    best = min(range(0, truth.shape[0] - n + 1), key=lambda k: np.nanmean((s[:, 1] - truth[k:k + n, 0]) ** 2))
-    err = s[:, 1:3] - truth[best:best + s.shape[0]]
-    err -= np.nanmean(err, axis=0)  # the datum: the stream's first frames are not the file's
-    # H.264 at crf 16 on a 16 px board: compression error ~0.01-0.03 px (README), far below 0.1 px
-    assert np.sqrt(np.nanmean(err ** 2)) < 0.1
-    ev = [e[0] for e in _query(store, "SELECT kind FROM events")]
-    assert "connect" in ev and "disconnect" in ev and ev[-1] == "stop"
-    p = _query(store, "SELECT latency_p50_s, latency_p95_s, latency_max_s FROM runs")[0]
-    assert p[1] < 1.0  # arrival to readable in the store: <= 1 s (batch 0.25 s)
-
-
-# -- a folder a camera writes into ------------------------------------------------------------------
-
 def test_folder_being_written_is_read_in_order_waiting_for_partial_files(data, tmp_path):
     folder = tmp_path / "cam"
     folder.mkdir()
@@ -243,8 +135,6 @@ def test_folder_being_written_is_read_in_order_waiting_for_partial_files(data, t
     skipped = _query(store, "SELECT detail FROM events WHERE kind = 'skipped'")
     assert any("notes.txt" in d[0] and "not an image" in d[0] for d in skipped)
 
-
-# -- alarms, to the store and to a real webhook receiver --------------------------------------------
 
 class _Hook(http.server.BaseHTTPRequestHandler):
     received: list = []
@@ -312,8 +202,6 @@ sinks:
     assert token.encode() not in blob and b"key=abc" not in blob
     assert token not in caplog.text and "key=abc" not in caplog.text
 
-
-# -- bad input ----------------------------------------------------------------------------------------
 
 def _one_line(code, err, *needles):
     assert code == 1, err
@@ -384,18 +272,6 @@ def test_a_locked_store_is_a_one_line_error(tmp_path):
         holder.close()
 
 
-def test_a_refused_stream_is_retried_with_events_and_stops_when_idle(tmp_path):
-    port = _free_port(socket.SOCK_STREAM)  # nothing listens there: connection refused
-    store = tmp_path / "r.sqlite"
-    t0 = time.monotonic()
-    res = run_monitor(f"tcp://127.0.0.1:{port}", store, _config(), MonitorOptions(idle_stop_s=2.0, open_timeout_s=1))
-    assert time.monotonic() - t0 < 15
-    assert res.status == "stopped" and res.frames_stored == 0 and "no frame for 2 s" in res.stop_reason
-    ev = _query(store, "SELECT kind, detail FROM events ORDER BY id")
-    assert sum(k == "disconnect" for k, _ in ev) >= 2  # retried with back-off
-    assert any("refused" in d.lower() for k, d in ev if k == "disconnect")
-
-
 def test_monitor_yaml_sections_are_checked_together():
     mc = load_monitor_config(doc={"target": {"board": "3x3"}, "monitor": {"window_s": 30, "batch_s": 0.5},
                                   "alarms": [{"name": "lost", "target": "marker", "invalid_for_s": 2}]})
@@ -406,33 +282,14 @@ def test_monitor_yaml_sections_are_checked_together():
         load_monitor_config(doc={"alarm": []})
 
 
-def test_a_camera_pushing_rtsp_to_a_listening_monitor(data, tmp_path, capsys):
-    port = _free_port(socket.SOCK_STREAM)
-    store = tmp_path / "rtsp.sqlite"
-    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
-                               f"rtsp://127.0.0.1:{port}/live", "--fps", str(FPS)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        code = main(["-q", "monitor", f"rtsp://127.0.0.1:{port}/live", "--listen", "--board", "3x3", "--store",
-                     str(store), "--idle-stop", "2"])
-        assert sender.wait(30) == 0, sender.stderr.read()
-    finally:
-        if sender.poll() is None:
-            sender.kill()
-    assert code == 0, capsys.readouterr().err
-    s = _samples(store)
-    assert s.shape[0] >= 180 and np.all(np.diff(s[:, 0]) == 1) and s[:, 5].mean() > 0.98
-    ev = [e[0] for e in _query(store, "SELECT kind FROM events")]
-    assert "connect" in ev and ev[-1] == "stop"
-
-
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_ctrl_c_or_sigterm_stops_cleanly_with_the_last_batch_committed(sig, data, tmp_path):
     import signal as _signal
 
     store = tmp_path / "c.sqlite"
+    # --fps 25: the 200 frames replayed at half their rate (8 s), time enough to stop it half-way under load
     proc = subprocess.Popen([sys.executable, "-m", "optivib.cli.main", "monitor", str(data["video"]), "--board", "3x3",
-                             "--store", str(store), "--realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--store", str(store), "--realtime", "--fps", "25"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
         deadline = time.monotonic() + 60
@@ -456,107 +313,3 @@ def test_ctrl_c_or_sigterm_stops_cleanly_with_the_last_batch_committed(sig, data
     assert run[:2] == ("stopped", "interrupted") and run[2] == s.shape[0] >= n
     assert np.array_equal(s[:, 0], np.arange(s.shape[0]))  # every frame tracked up to the stop is stored
     assert s.shape[0] < 200  # it did stop early
-
-
-def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
-    port = _free_port()
-    store = tmp_path / "lost.sqlite"
-    result = {}
-    mc = load_monitor_config(doc={"target": {"board": "3x3"},
-                                  "alarms": [{"name": "lost", "target": "marker", "invalid_for_s": 1.0}]})
-
-    def monitor():
-        result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, mc.measure,
-                                    MonitorOptions(idle_stop_s=3.0, open_timeout_s=10), alarms=mc.alarms)
-
-    th = threading.Thread(target=monitor, daemon=True)
-    th.start()
-    time.sleep(1.0)
-    np.save(tmp_path / "short.npy", data["frames"][:100])
-    sender = subprocess.run([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "short.npy"),
-                             f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
-                            capture_output=True, text=True, timeout=60)
-    assert sender.returncode == 0, sender.stderr
-    th.join(30)
-    assert not th.is_alive() and result["res"].status == "stopped"
-    rows = _query(store, "SELECT state, t_s, value FROM alarms WHERE rule = 'lost'")
-    t_last = _query(store, "SELECT MAX(t_s) FROM samples")[0][0]
-    # raised once, 1 s after the last frame the alarms saw (checked every 0.125 s), while no frame arrived; the
-    # stream's last frames are held by the MPEG-TS demuxer until the stream ends, so they may come after the raise
-    # (stored, but not un-raising the alarm): the last stored frame is up to 3 frames later than that one
-    assert len(rows) == 1 and rows[0][0] == "raised"
-    assert 1.0 <= rows[0][2] <= 1.0 + 0.3  # seconds without a valid sample when raised
-    assert 1.0 - 3 / FPS <= rows[0][1] - t_last <= 1.0 + 0.3
-
-
-def test_a_stream_killed_and_resumed_continues_as_a_new_segment_with_the_gap_recorded(data, tmp_path):
-    port = _free_port()
-    store = tmp_path / "seg.sqlite"
-    np.save(tmp_path / "long.npy", np.concatenate([data["frames"]] * 3))  # 12 s at 50 frames/s
-    cmd = [sys.executable, "-m", "optivib.cli.main", "-q", "monitor", f"udp://127.0.0.1:{port}", "--board", "3x3",
-           "--store", str(store), "--idle-stop", "2"]
-    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(1.5)
-    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "long.npy"),
-                               f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 30
-        n = 0
-        while time.monotonic() < deadline and n < 100:
-            time.sleep(0.1)
-            try:
-                n = _query(store, "SELECT COUNT(*) FROM samples")[0][0] if store.exists() else 0
-            except sqlite3.OperationalError:
-                n = 0
-        first.kill()
-        first.wait(10)
-        before = _samples(store)
-        time.sleep(1.0)  # the camera goes on sending; these frames are lost: a gap
-        r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=60)
-        assert r.returncode == 0, r.stderr
-    finally:
-        for p in (first, sender):
-            if p.poll() is None:
-                p.kill()
-    after = _samples(store)
-    assert before.shape[0] >= 100
-    np.testing.assert_array_equal(after[:before.shape[0]], before)  # the committed rows untouched
-    # numbering goes on after the last stored frame, once each; the second segment's time after the gap
-    assert np.all(np.diff(after[:, 0]) == 1) and after.shape[0] > before.shape[0] + 100
-    k = before.shape[0]
-    assert after[k, 6] - after[k - 1, 6] > 1.0
-    assert after[k:, 5].mean() > 0.98  # the same reference (the stored template): the marker found again
-    ev = _query(store, "SELECT kind, detail FROM events ORDER BY id")
-    kinds = [e[0] for e in ev]
-    assert kinds.count("resume") == 1 and kinds.count("gap") == 1
-    gap = next(d for kd, d in ev if kd == "gap")
-    assert "new segment" in gap
-    assert _query(store, "SELECT segments, status FROM runs") == [(2, "stopped")]
-
-
-def test_a_stream_that_never_sends_a_decodable_frame_is_retried_and_stops_when_idle(tmp_path):
-    port = _free_port()
-    store = tmp_path / "junk.sqlite"
-    stop = threading.Event()
-
-    def junk():  # UDP datagrams of random bytes: nothing FFmpeg can demux
-        rng = np.random.default_rng(0)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            while not stop.is_set():
-                s.sendto(rng.integers(0, 256, 1316, dtype=np.uint8).tobytes(), ("127.0.0.1", port))
-                time.sleep(0.002)
-
-    th = threading.Thread(target=junk, daemon=True)
-    th.start()
-    try:
-        t0 = time.monotonic()
-        res = run_monitor(f"udp://127.0.0.1:{port}", store, _config(),
-                          MonitorOptions(idle_stop_s=3.0, open_timeout_s=1.0))
-    finally:
-        stop.set()
-        th.join(5)
-    assert time.monotonic() - t0 < 20
-    assert res.status == "stopped" and res.frames_stored == 0 and "no frame for 3 s" in res.stop_reason
-    ev = _query(store, "SELECT kind, detail FROM events ORDER BY id")
-    assert sum(k == "disconnect" for k, _ in ev) >= 1

@@ -29,6 +29,8 @@ _URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
 #: stream schemes FFmpeg reads (and the tests exercise udp and tcp MPEG-TS)
 STREAM_SCHEMES = ("rtsp", "rtsps", "rtmp", "udp", "tcp", "srt", "http", "https", "rtp")
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 15.0, 30.0)
+#: a folder's image that does not decode is skipped once it has not changed for this long (a writer may pause)
+FOLDER_SETTLE_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,8 @@ class LiveSource:
         from ..io._video import _read_image
 
         folder = Path(self.source)
-        seen_sizes: dict[str, tuple[int, int]] = {}
+        seen_sizes: dict[str, tuple[int, int]] = {}  # (size, mtime) of the files not taken yet, at the last look
+        unreadable: dict[str, tuple] = {}  # files that did not decode: ((size, mtime), since when)
         ignored: set[str] = set()
         index = 0          # position of the next image in the folder's natural order
         last_new = time.monotonic()
@@ -182,28 +185,40 @@ class LiveSource:
                     ignored.add(nm)
                     yield SourceEvent("skipped", f"{folder / nm}: not an image file (ignored)")
             progressed = False
+            # a file is complete when its size and time did not change since the last look; the files are
+            # taken in order, up to the first one that is still being written
+            now_keys = {}
+            for nm in images[index:]:
+                try:
+                    st = (folder / nm).stat()
+                except OSError:
+                    continue
+                now_keys[nm] = (st.st_size, st.st_mtime_ns, st.st_mtime)
+            previous, seen_sizes = seen_sizes, {nm: k[:2] for nm, k in now_keys.items()}
             while index < len(images):
                 path = folder / images[index]
-                try:
-                    st = path.stat()
-                except OSError:
+                key = now_keys.get(images[index])
+                if key is None or key[0] == 0 or previous.get(images[index]) != key[:2]:
                     break
-                key = (st.st_size, st.st_mtime_ns)
-                # a file is complete when its size and time did not change since the last look
-                if st.st_size == 0 or seen_sizes.get(images[index]) != key:
-                    seen_sizes[images[index]] = key
-                    break
-                seen_sizes.pop(images[index], None)
+                st_mtime = key[2]
                 if mtime0 is None:
-                    mtime0 = st.st_mtime
+                    mtime0 = st_mtime
                 if index >= start_frame:
                     try:
                         image = _read_image(str(path))
                     except OptivibError as exc:
+                        # a writer that paused: wait until the file has not changed for FOLDER_SETTLE_S
+                        first = unreadable.setdefault(images[index], (key[:2], time.monotonic()))
+                        if first[0] != key[:2]:
+                            unreadable[images[index]] = (key[:2], time.monotonic())
+                            break
+                        if time.monotonic() - first[1] < FOLDER_SETTLE_S:
+                            break
+                        unreadable.pop(images[index], None)
                         yield SourceEvent("skipped", str(exc))
                         index += 1
                         continue
-                    t_s = index / self.fps_hz if self.fps_hz else st.st_mtime - mtime0
+                    t_s = index / self.fps_hz if self.fps_hz else st_mtime - mtime0
                     yield LiveFrame(Frame(index=index, t_s=float(t_s), image=image), time.monotonic(), time.time())
                 index += 1
                 progressed = True

@@ -1,0 +1,42 @@
+"""Shared by the monitoring tests: the recording's constants and small readers of a store."""
+
+from __future__ import annotations
+
+import socket
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+
+from optivib.config import MeasureConfig, ScaleConfig, TargetConfig
+
+FPS = 50.0
+SCALE = 0.5  # mm/px
+F_HZ = (2.0, 3.1)
+HERE = Path(__file__).resolve().parent
+
+
+def _samples(store, run_id=None):
+    db = sqlite3.connect(store)
+    q = "SELECT frame, dx_px, dy_px, sigma_px, dy_mm, valid, t_s, t_utc, latency_s FROM samples"
+    rows = db.execute(q + ("" if run_id is None else f" WHERE run_id = {int(run_id)}") + " ORDER BY frame").fetchall()
+    db.close()
+    return np.array(rows, dtype=float).reshape(-1, 9)
+
+
+def _query(store, sql, params=()):
+    db = sqlite3.connect(store)
+    try:
+        return db.execute(sql, params).fetchall()
+    finally:
+        db.close()
+
+
+def _free_port(kind=socket.SOCK_DGRAM):
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config():
+    return MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=SCALE))
