@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import sqlite3
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -40,3 +41,8 @@ def _free_port(kind=socket.SOCK_DGRAM):
 
 def _config():
     return MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=SCALE))
+
+
+def sender_cmd(npy, url: str) -> list[str]:
+    """The command of a real camera-like sender (``_sender.py``): the frames of ``npy`` to ``url`` at ``FPS``."""
+    return [sys.executable, str(HERE / "_sender.py"), str(npy), url, "--fps", str(FPS)]

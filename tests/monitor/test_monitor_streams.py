@@ -19,7 +19,7 @@ import numpy as np
 
 from optivib.cli.main import main
 from optivib.monitor import MonitorOptions, load_monitor_config, run_monitor
-from _helpers import FPS, HERE, _config, _free_port, _query, _samples
+from _helpers import FPS, _config, _free_port, _query, _samples, sender_cmd
 
 
 def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
@@ -34,8 +34,7 @@ def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
     th = threading.Thread(target=monitor, daemon=True)
     th.start()
     time.sleep(1.0)  # the monitor listens before the camera starts sending
-    sender = subprocess.run([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
-                             f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
+    sender = subprocess.run(sender_cmd(str(data["npy"]), f"udp://127.0.0.1:{port}?pkt_size=1316"),
                             capture_output=True, text=True, timeout=60)
     assert sender.returncode == 0, sender.stderr
     th.join(30)
@@ -78,8 +77,7 @@ def test_a_refused_stream_is_retried_with_events_and_stops_when_idle(tmp_path):
 def test_a_camera_pushing_rtsp_to_a_listening_monitor(data, tmp_path, capsys):
     port = _free_port(socket.SOCK_STREAM)
     store = tmp_path / "rtsp.sqlite"
-    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
-                               f"rtsp://127.0.0.1:{port}/live", "--fps", str(FPS)],
+    sender = subprocess.Popen(sender_cmd(str(data["npy"]), f"rtsp://127.0.0.1:{port}/live"),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         code = main(["-q", "monitor", f"rtsp://127.0.0.1:{port}/live", "--listen", "--board", "3x3", "--store",
@@ -110,8 +108,7 @@ def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
     th.start()
     time.sleep(1.0)
     np.save(tmp_path / "short.npy", data["frames"][:100])
-    sender = subprocess.run([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "short.npy"),
-                             f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
+    sender = subprocess.run(sender_cmd(str(tmp_path / "short.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316"),
                             capture_output=True, text=True, timeout=60)
     assert sender.returncode == 0, sender.stderr
     th.join(30)
@@ -134,8 +131,7 @@ def test_a_stream_killed_and_resumed_continues_as_a_new_segment_with_the_gap_rec
            "--store", str(store), "--idle-stop", "2"]
     first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     time.sleep(1.5)
-    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(tmp_path / "long.npy"),
-                               f"udp://127.0.0.1:{port}?pkt_size=1316", "--fps", str(FPS)],
+    sender = subprocess.Popen(sender_cmd(str(tmp_path / "long.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316"),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30
@@ -204,8 +200,7 @@ def test_tcp_mpegts_from_a_camera_that_serves_its_stream(data, tmp_path):
     store = tmp_path / "tcp.sqlite"
     # the camera listens and streams to whoever connects (what many IP cameras do); the monitor connects,
     # retrying while the camera is not up yet
-    sender = subprocess.Popen([sys.executable, str(HERE / "_sender.py"), str(data["npy"]),
-                               f"tcp://127.0.0.1:{port}?listen=1", "--fps", str(FPS)],
+    sender = subprocess.Popen(sender_cmd(str(data["npy"]), f"tcp://127.0.0.1:{port}?listen=1"),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         res = run_monitor(f"tcp://127.0.0.1:{port}", store, _config(),
