@@ -425,9 +425,11 @@ def test_webhook_down_counts_failed_never_blocks_and_never_logs_secrets(monkeypa
         WebhookSink(url, token_env="HOOK_TOKEN")
     assert "pa55word" not in str(info.value) and "query-secret" not in str(info.value)
     url = url.replace("ops:pa55word@", "")
-    sink = WebhookSink(url, token_env="HOOK_TOKEN", timeout_s=1.0, backoff_s=(0.02, 0.04), max_attempts=3)
+    sink = WebhookSink(url, token_env="HOOK_TOKEN", timeout_s=1.0, backoff_s=(0.2, 0.4), max_attempts=3)
     try:
-        assert _dispatch_time_s([_change("a"), _change("a", "cleared")], [sink]) < 0.05
+        # a sink that blocked would take the two changes' back-off, 2 x 0.6 s; a queue hand-off takes ~0.1 ms
+        # (0.3 s: room for a loaded machine's thread scheduling)
+        assert _dispatch_time_s([_change("a"), _change("a", "cleared")], [sink]) < 0.3
         assert _wait_for(lambda: sink.failed == 2)
     finally:
         sink.close(timeout_s=5.0)
@@ -442,7 +444,7 @@ def test_webhook_full_queue_drops_and_close_is_bounded(monkeypatch, caplog, no_p
     caplog.set_level(logging.DEBUG)
     url = f"http://127.0.0.1:{_closed_port()}/hook"
     sink = WebhookSink(url, timeout_s=1.0, max_queue=2, backoff_s=(30.0,), max_attempts=5)
-    assert _dispatch_time_s([_change(f"r{i}") for i in range(20)], [sink]) < 0.05
+    assert _dispatch_time_s([_change(f"r{i}") for i in range(20)], [sink]) < 0.3  # blocking: >= 30 s
     assert sink.dropped >= 20 - 3                    # 1 in progress, 2 queued
     t0 = time.perf_counter()
     sink.close(timeout_s=0.3)                        # stuck in a 30 s back-off: gives up after 0.3 s
