@@ -116,8 +116,11 @@ def test_views_without_board_are_reported(capsys, left_dir, tmp_path):
     assert "13 views used, 1 skipped" in out and "skipped (board not found): " in out and "left15_blank.png" in out
     assert "WARNING" in err and "left15_blank.png" in err and len(err.strip().splitlines()) == 1
     assert CameraModel.from_yaml(tmp_path / "camera.yaml").skipped_views == (str(left_dir / "left15_blank.png"),)
-    # -q silences the warning
+    # -q keeps the warning, -qq silences it
     rc = main(["-q", "calibrate", str(left_dir), *OPENCV_ARGS, "-o", str(tmp_path / "camera.yaml")])
+    out, err = capsys.readouterr()
+    assert rc == 0 and "left15_blank.png" in err and len(err.strip().splitlines()) == 1
+    rc = main(["-qq", "calibrate", str(left_dir), *OPENCV_ARGS, "-o", str(tmp_path / "camera.yaml")])
     out, err = capsys.readouterr()
     assert rc == 0 and err == ""
 

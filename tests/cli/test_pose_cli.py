@@ -88,7 +88,7 @@ def test_pose_bad_input(setup, capsys, args, msg):
     if "--camera" not in args:
         args = ["--camera", str(cam), *args]
     out = tmp / "bad.csv"
-    rc = main(["-q", "pose", str(tmp / "stack.npy"), *args, "-o", str(out)])
+    rc = main(["-qq", "pose", str(tmp / "stack.npy"), *args, "-o", str(out)])  # errors only (-q: warnings too)
     err = capsys.readouterr().err.strip()
     assert rc == 1, err
     assert err.startswith("optivib pose: error:") and msg in err and "\n" not in err

@@ -99,7 +99,8 @@ def test_pixel_edges_and_roi(scene, stack, tmp_path, capsys):
 ])
 def test_bad_input_one_line_error(stack, tmp_path, capsys, args, message):
     out = tmp_path / "bad"
-    code, _, err = _run(["-q", "track", str(stack), *args, "-o", str(out)], capsys)
+    # -qq: errors only (the .npy stack has no frame rate: a warning under -q)
+    code, _, err = _run(["-qq", "track", str(stack), *args, "-o", str(out)], capsys)
     assert code == 1, err
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (out / "targets.csv").exists() and not (out / "run.json").exists()

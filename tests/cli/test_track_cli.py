@@ -187,6 +187,13 @@ def test_lossy_video_is_flagged(scene, video, tmp_path, capsys):
     assert "lossy" in err and "sigma covers image noise only" in err
     run = json.loads((tmp_path / "a" / "run.json").read_text())
     assert run["input"]["codec"] == "h264" and run["input"]["lossy"] is True
+    # -q keeps the warning (it hides progress and summary lines), -qq hides it
+    code, out, err = _run(["-q", "track", str(lossy), "--board", "3x3", "--stop", "40", "-o", str(tmp_path / "q")],
+                          capsys)
+    assert code == 0 and out == "" and "lossy" in err
+    code, out, err = _run(["-qq", "track", str(lossy), "--board", "3x3", "--stop", "40", "-o", str(tmp_path / "qq")],
+                          capsys)
+    assert code == 0 and out == "" and err == ""
     code, _, err = _run(["track", str(video), "--board", "3x3", "--stop", "40", "-o", str(tmp_path / "b")], capsys)
     assert code == 0 and "lossy" not in err
     assert json.loads((tmp_path / "b" / "run.json").read_text())["input"]["lossy"] is False

@@ -93,7 +93,8 @@ def test_points_at(scene, stack, tmp_path, capsys):
 ])
 def test_bad_input_one_line_error(stack, tmp_path, capsys, args, message):
     out = tmp_path / "bad"
-    code, _, err = _run(["-q", "track", str(stack), *args, "-o", str(out)], capsys)
+    # -qq: errors only (the .npy stack has no frame rate: a warning under -q)
+    code, _, err = _run(["-qq", "track", str(stack), *args, "-o", str(out)], capsys)
     assert code == 1, err
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (out / "targets.csv").exists() and not (out / "run.json").exists()
@@ -102,8 +103,8 @@ def test_bad_input_one_line_error(stack, tmp_path, capsys, args, message):
 def test_flat_video_and_flat_roi(tmp_path, capsys):
     tex = SpeckleTarget((25, 30), (40, 50), seed=2)
     flat = write_npy(Scene((60, 100), (tex,), n_frames=3, noise_sigma=2.0), tmp_path / "flat.npy")
-    code, _, err = _run(["-q", "track", str(flat), "--target", "features", "--roi", "60,10,35,45",
-                         "-o", str(tmp_path / "o")], capsys)
+    code, _, err = _run(["-qq", "track", str(flat), "--target", "features", "--roi", "60,10,35,45",
+                         "-o", str(tmp_path / "o")], capsys)  # -qq: errors only (a .npy has no frame rate)
     assert code == 1 and "no trackable features inside --roi 60,10,35,45" in err
     assert len(err.strip().splitlines()) == 1
     code, _, err = _run(["-q", "track", str(flat), "--target", "features", "--roi", "5,5,40,50",

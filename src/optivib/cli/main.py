@@ -58,7 +58,9 @@ class _LazyGroup(click.Group):
 
 
 def _configure_logging(verbose: int, quiet: int) -> None:
-    level = logging.WARNING + 10 * (quiet - verbose)
+    """Warnings by default; -v info, -vv debug; -q keeps the warnings (it hides the progress bar and the
+    summary lines), -qq shows errors only."""
+    level = logging.WARNING + 10 * (max(quiet - 1, 0) - verbose)
     level = max(logging.DEBUG, min(logging.CRITICAL, level))
     root = logging.getLogger("optivib")
     root.handlers.clear()
@@ -70,8 +72,10 @@ def _configure_logging(verbose: int, quiet: int) -> None:
 
 @click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="optivib")
-@click.option("-v", "--verbose", count=True, help="More log output (repeatable); -v shows debug logs.")
-@click.option("-q", "--quiet", count=True, help="Less output; -q hides the progress bar and info messages.")
+@click.option("-v", "--verbose", count=True, help="More log output: -v info messages, -vv debug logs.")
+@click.option("-q", "--quiet", count=True,
+              help="Less output: -q hides the progress bar and the summary lines (warnings still shown), "
+                   "-qq also the warnings.")
 @click.pass_context
 def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
     """optivib: vibration and displacement of structures and machines from video."""
