@@ -17,7 +17,7 @@ import numpy as np
 from ._errors import OptivibError
 from .config import MeasureConfig
 
-__all__ = ["MeasureResult", "measure_video"]
+__all__ = ["MeasureResult", "Scaling", "measure_video"]
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,35 @@ class MeasureResult:
     outdir: Path
     files: dict
     run_info: dict
+
+
+class Scaling:
+    """Pixels -> mm (and the world frame) of a configuration, as ``optivib track`` converts them: the
+    static reference targets removed, then :func:`optivib.geometry.to_physical` (camera and extrinsics
+    read once, here).  ``distance_m`` may be set after construction (the total station's EDM distance)."""
+
+    def __init__(self, config: MeasureConfig):
+        from .calib import CameraModel
+        from .geometry import Extrinsics
+
+        sc = config.scale
+        self.config = config
+        self.camera = CameraModel.from_yaml(sc.camera) if sc.camera is not None else None
+        self.extrinsics = Extrinsics.from_yaml(sc.extrinsics) if sc.extrinsics is not None else None
+        self.distance_m = sc.distance_m
+
+    def __call__(self, tracks_list) -> tuple[list, list]:
+        """``(tracks relative to the references, displacements)``; a displacement is None without a scale."""
+        from .geometry import relative_to_references, to_physical
+
+        refs = list(self.config.target.references)
+        if refs:
+            tracks_list = relative_to_references(tracks_list, refs)
+        sc = self.config.scale
+        disps = [to_physical(tr, mm_per_px=sc.mm_per_px, distance_m=self.distance_m, arcsec_per_px=sc.arcsec_per_px,
+                             camera=self.camera, square_size_mm=self.config.target.square_mm,
+                             extrinsics=self.extrinsics) for tr in tracks_list]
+        return tracks_list, disps
 
 
 def measure_video(source, outdir, config: MeasureConfig | None = None, *,
@@ -65,8 +94,6 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     >>> cfg.target.board, cfg.scale.mm_per_px
     ((3, 3), 0.5)
     """
-    from .calib import CameraModel
-    from .geometry import Extrinsics, relative_to_references, to_physical
     from .io import decoder_threads_beside_tracking, ensure_output_dir, open_video
     from .io._video import is_lossy
     from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
@@ -78,16 +105,15 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     references = list(tgt.references)
     outdir = ensure_output_dir(outdir)
     # read the small inputs first, so a bad file fails before the long work
-    camera = CameraModel.from_yaml(sc.camera) if sc.camera is not None else None
-    extrinsics = Extrinsics.from_yaml(sc.extrinsics) if sc.extrinsics is not None else None
-    distance_m = sc.distance_m
+    scaling = Scaling(config)
+    camera = scaling.camera
     station = None
     if config.station.log is not None:
         from .totalstation import load_station_log
 
         station = load_station_log(config.station.log)
-        if distance_m is None and sc.mm_per_px is None and camera is None:
-            distance_m = station.distance_m
+        if scaling.distance_m is None and sc.mm_per_px is None and camera is None:
+            scaling.distance_m = station.distance_m
     video = source
     if isinstance(source, (str, Path, list, tuple)):
         # decoded in its own thread, on the cores the tracker leaves free
@@ -106,11 +132,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     stability = None
     if station is not None:
         tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
-    if references:
-        tracks_list = relative_to_references(tracks_list, references)
-    disps = [to_physical(tr, mm_per_px=sc.mm_per_px, distance_m=distance_m, arcsec_per_px=sc.arcsec_per_px,
-                         camera=camera, square_size_mm=tgt.square_mm, extrinsics=extrinsics)
-             for tr in tracks_list]
+    tracks_list, disps = scaling(tracks_list)
     have_mm = any(d is not None for d in disps)
     files = {"points": outdir / "points.csv", "targets": outdir / "targets.csv", "run": outdir / "run.json"}
     write_points_csv(files["points"], tracks_list, disps if have_mm else None)
@@ -151,8 +173,8 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         "geometry": None if not have_mm else {
             "mode": next(d for d in disps if d is not None).mode,
             **next(d for d in disps if d is not None).settings,
-            "distance_source": ("station" if station is not None and distance_m is not None
-                                and distance_m == station.distance_m else None),
+            "distance_source": ("station" if station is not None and scaling.distance_m is not None
+                                and scaling.distance_m == station.distance_m else None),
             "camera": sc.camera,
             "extrinsics": sc.extrinsics},
         "station": stability,

@@ -145,7 +145,9 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
     if config.target.type == "features" and (config.features.group is not False and not config.target.roi):
         raise OptivibError("--target features: grouping by motion needs the whole record; optivib monitor needs "
                            "--roi or --no-group")
-    geometry = _Geometry(config)
+    from ..measure import Scaling
+
+    scaling = Scaling(config)
     from ..track._register import warm_up
 
     warm_up()  # the compiled kernel loaded before the first frame arrives
@@ -163,8 +165,8 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
             poses = PoseFusion(fusion, after_t_s=done)
         engine = AlarmEngine(alarms)
         rolling = RollingPeaks(options.window_s, options.hop_s, options.n_peaks)
-        loop = _Loop(store, run_id, live, tracker, geometry, engine, rolling, sinks, dispatch, options, on_batch)
-        loop.poses = poses
+        loop = _Loop(store, run_id, live, tracker, scaling, engine, rolling, poses, sinks, dispatch, options,
+                     on_batch)
         return loop.run(start_frame, reference, resumed_from, stop_event)
     finally:
         store.close()
@@ -201,36 +203,12 @@ def _open_run(store: Store, live: LiveSource, config: MeasureConfig, resume: boo
     return run_id, config.input.start, None, None
 
 
-class _Geometry:
-    """Pixels -> mm as ``optivib track`` converts them (camera and extrinsics read once)."""
-
-    def __init__(self, config: MeasureConfig):
-        from ..calib import CameraModel
-        from ..geometry import Extrinsics
-
-        sc = config.scale
-        self.config = config
-        self.camera = CameraModel.from_yaml(sc.camera) if sc.camera is not None else None
-        self.extrinsics = Extrinsics.from_yaml(sc.extrinsics) if sc.extrinsics is not None else None
-        self.scaled = any(v is not None for v in (sc.camera, sc.mm_per_px, sc.distance_m))
-
-    def __call__(self, tracks_list):
-        from ..geometry import relative_to_references, to_physical
-
-        refs = list(self.config.target.references)
-        if refs:
-            tracks_list = relative_to_references(tracks_list, refs)
-        sc = self.config.scale
-        disps = [to_physical(tr, mm_per_px=sc.mm_per_px, distance_m=sc.distance_m, arcsec_per_px=sc.arcsec_per_px,
-                             camera=self.camera, square_size_mm=self.config.target.square_mm,
-                             extrinsics=self.extrinsics) for tr in tracks_list]
-        return tracks_list, (disps if self.scaled else None)
-
-
 class _Loop:
-    def __init__(self, store, run_id, live, tracker, geometry, engine, rolling, sinks, dispatch, options, on_batch):
+    def __init__(self, store, run_id, live, tracker, scaling, engine, rolling, poses, sinks, dispatch, options,
+                 on_batch):
         self.store, self.run_id, self.live, self.tracker = store, run_id, live, tracker
-        self.geometry, self.engine, self.rolling, self.sinks = geometry, engine, rolling, sinks
+        self.scaling, self.engine, self.rolling, self.sinks = scaling, engine, rolling, sinks
+        self.poses = poses                  # a PoseFusion, when pose sources are configured
         self.dispatch, self.options, self.on_batch = dispatch, options, on_batch
         self.q: queue.Queue = queue.Queue()  # frames bounded by their size, below; events always pass
         self.dropped = 0
@@ -244,7 +222,6 @@ class _Loop:
         self.last_frame = None              # (arrival_s, t_s) of the last frame
         self.silence_changes: list = []     # alarm changes while no frame arrives
         self.silence_t = -np.inf            # the time the alarms have been told about without frames
-        self.poses = None                   # a PoseFusion, when pose sources are configured
 
     # -- the reader thread ----------------------------------------------------------------------
     def _reader(self, start_frame: int, t0_utc: float) -> None:
@@ -411,7 +388,7 @@ class _Loop:
         peaks_rows: list = []
         pose_rows: list = []
         if self.tracker.n_recorded:
-            tracks_list, disps = self.geometry(self.tracker.drain())
+            tracks_list, disps = self.scaling(self.tracker.drain())
             header, cols, _ = targets_table(tracks_list, disps)
             table = dict(zip(header, cols))
             frame = np.asarray(table["frame"], np.int64)
