@@ -118,9 +118,8 @@ class _Tail:
                                                 f"increasing t; line skipped"))
                 continue
             self.last_t = v[0]
-            q = np.array(v[4:8])
-            valid = bool(np.all(np.isfinite(v)) and abs(np.linalg.norm(q) - 1.0) < 1e-3)
-            out.append((v[0], self.name, np.array(v[1:4]), q, valid))
+            # (a nan pose or a non-unit quaternion is made an invalid sample by the fusion, as from a file)
+            out.append((v[0], self.name, np.array(v[1:4]), np.array(v[4:8]), True))
         return out
 
 

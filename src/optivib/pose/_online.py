@@ -92,10 +92,13 @@ class OnlineFusion:
             self._with_cov = cov is not None
         elif self._with_cov != (cov is not None):
             raise OptivibError(f"online fusion: {source}: every sample needs a covariance, or none does")
-        ok = bool(valid) and np.all(np.isfinite(position_m)) and np.all(np.isfinite(quat_xyzw))
+        # the sample checked and normalised as every trajectory is (a non-finite pose or a non-unit quaternion
+        # is invalid), so that it enters the fusion as it would from a file
+        one = Trajectory.from_arrays([t], [position_m], [quat_xyzw], valid=[bool(valid)])
+        ok = bool(one.valid[0])
         b.t.append(t)
-        b.pos.append(np.asarray(position_m, float).reshape(3))
-        b.quat.append(np.asarray(quat_xyzw, float).reshape(4))
+        b.pos.append(one.position_m[0])
+        b.quat.append(one.quat_xyzw[0])
         b.valid.append(ok)
         b.cov.append(None if cov is None else np.asarray(cov, float).reshape(6, 6))
         if ok:
