@@ -49,6 +49,17 @@ For reference, the same frames go through OpenCV:
 Run::
 
     /tmp/venv/bin/python benchmarks/bench_accuracy.py [--frames 400] [--seed 0]
+
+``--psf``: the camera table instead - image model (:data:`optivib.synth._optics.IMAGE_MODELS`: Gaussian
+optics, sharpening, anisotropic blur, a discrete kernel after pixel integration, fill factors 100/50/25 %,
+defocus, Bayer + demosaicing, JPEG, H.264) x tracker (checkerboard, circle, 3 x 3 points) x motion
+(``large``: several pixels, every sub-pixel phase; ``small``: 0.15 px) x noise sigma 1/2/4, each
+without (``before``) and with (``after``) the record's pixel-locking correction
+(:func:`optivib.evaluate._psf.psf_case`, 240 frames).  RMS/CRLB is against the bound of *that* image
+model; goals at noise 2: RMS <= 1.5 x CRLB (1.2 x for band-limited models), std(error/sigma) in
+0.8-1.25.  Writes ``benchmarks/bench_accuracy_psf.json``::
+
+    python benchmarks/bench_accuracy.py --psf [--frames 240] [--tracker checkerboard] [--model gauss0.7]
 """
 
 from __future__ import annotations
@@ -285,13 +296,74 @@ def verdict_honesty(h) -> str:
     return "ok" if ((h >= lo) & (h <= hi)).all() else "OFF"
 
 
+PSF_NOISE = (1.0, 2.0, 4.0)
+PSF_GOAL = {"ratio": 1.5, "ratio_band_limited": 1.2, "honesty": TARGET_HONESTY}
+
+
+def psf_main(args) -> int:
+    from optivib.evaluate._psf import MOTIONS, TRACKERS, _scene, psf_case
+    from optivib.synth._optics import IMAGE_MODELS, clean_frames
+
+    n = args.frames or 240
+    models = [m for m in IMAGE_MODELS if not args.model or m.name in args.model]
+    trackers = args.tracker or list(TRACKERS)
+    t_all = time.perf_counter()
+    results, rows = [], []
+    for tracker in trackers:
+        scene, shape = _scene(tracker, args.seed)
+        for model in models:
+            for motion in MOTIONS:
+                t0 = time.perf_counter()
+                clean = clean_frames(scene, model, shape, MOTIONS[motion](n, 60.0))
+                cells = []
+                for s in PSF_NOISE:
+                    pair = [psf_case(tracker, model, motion, s, n_frames=n, seed=args.seed, clean=clean,
+                                     correct_locking=c) for c in (False, True)]
+                    results.extend(dict(c.as_dict(), corrected=k == 1) for k, c in enumerate(pair))
+                    b, a = pair
+                    cells.append(f"{np.max(b.ratio):.2f}>{np.max(a.ratio):.2f}")
+                    cells.append(f"{_worst(b.honesty):.2f}>{_worst(a.honesty):.2f}")
+                goal = PSF_GOAL["ratio_band_limited"] if model.band_limited else PSF_GOAL["ratio"]
+                a2 = [r for r in results if r["corrected"] and r["noise_sigma"] == 2.0 and r["model"] == model.name
+                      and r["tracker"] == tracker and r["motion"] == motion][0]
+                ok = (max(a2["ratio"]) <= goal and all(TARGET_HONESTY[0] <= h <= TARGET_HONESTY[1]
+                                                       for h in a2["honesty"]))
+                rows.append([model.name, tracker, motion, *cells, f"{goal:g}", "ok" if ok else "MISS"])
+                print(f"  {model.name} {tracker} {motion}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    elapsed = time.perf_counter() - t_all
+    head = ["model", "tracker", "motion"]
+    for s in PSF_NOISE:
+        head += [f"RMS/CRLB s={s:g}", f"honesty s={s:g}"]
+    print(f"\naccuracy across image models, {n} frames, before > after the pixel-locking correction "
+          "(worst axis; honesty: the axis farthest from 1)")
+    print(format_table(head + ["goal s=2", "s=2"], rows))
+    out = metadata("bench_accuracy --psf", {k: v for k, v in vars(args).items() if k != "json"})
+    out.update(goals=PSF_GOAL, noise_sigmas=PSF_NOISE, elapsed_s=elapsed, results=results,
+               models=[dict(vars(m)) for m in models])
+    path = args.json if args.json != BENCH_DIR / "bench_accuracy.json" else BENCH_DIR / "bench_accuracy_psf.json"
+    write_json(path, out)
+    print(f"wrote {path} ({elapsed:.0f} s)", file=sys.stderr)
+    return 0
+
+
+def _worst(h) -> float:
+    h = np.asarray(h, float)
+    return float(h[np.argmax(np.abs(np.log(h)))])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=400, help="frames per recording (default 400)")
+    ap.add_argument("--psf", action="store_true", help="the table across camera image models instead")
+    ap.add_argument("--tracker", action="append", help="--psf: only this tracker (repeatable)")
+    ap.add_argument("--model", action="append", help="--psf: only this image model (repeatable)")
+    ap.add_argument("--frames", type=int, default=None, help="frames per recording (default 400; --psf 240)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     ap.add_argument("--json", type=Path, default=BENCH_DIR / "bench_accuracy.json", help="output JSON")
     args = ap.parse_args(argv)
+    if args.psf:
+        return psf_main(args)
+    args.frames = args.frames or 400
     if args.frames < 40:
         ap.error("--frames: at least 40 (the tracker averages 30 frames into its template)")
 

@@ -73,7 +73,8 @@ class FrameTracker(abc.ABC):
 
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
-                 progress: Callable[[int, int | None], None] | None = None) -> list[list[Tracks]]:
+                 progress: Callable[[int, int | None], None] | None = None,
+                 correct_locking: bool = True) -> list[list[Tracks]]:
     """Run ``trackers`` over one pass of ``video``; each tracker's :meth:`~FrameTracker.finish`, in order.
 
     Parameters
@@ -85,6 +86,10 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         Name of the input used in error messages.
     progress : callable, optional
         ``progress(frames_done, frames_total_or_None)``.
+    correct_locking : bool, default True
+        Remove the record's pixel-locking bias from every result
+        (:func:`optivib.track._locking.correct_pixel_locking`); ``settings["pixel_locking"]`` says
+        whether it could be measured and what was removed.
 
     Raises
     ------
@@ -121,4 +126,15 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         if progress is not None:
             progress(done, total)
     truncated, msg = truncation(video)
-    return [tr.finish(truncated, msg) for tr in trackers]
+    results = [tr.finish(truncated, msg) for tr in trackers]
+    return [_locking_corrected(r) for r in results] if correct_locking else results
+
+
+def _locking_corrected(result):
+    """The record's pixel-locking bias removed from a tracker's result (a Tracks or a list of them)."""
+    from ._locking import correct_pixel_locking
+
+    def one(t):
+        return correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"))
+
+    return [one(t) for t in result] if isinstance(result, list) else one(result)

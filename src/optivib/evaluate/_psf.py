@@ -1,0 +1,132 @@
+"""Accuracy of the trackers across camera image models (:mod:`optivib.synth._optics`): RMS / CRLB and sigma honesty.
+
+One case = one tracker x one image model x one motion x one noise level.  The scene is rendered by
+the model family's own renderer, tracked from memory, and compared with the exact motion:
+
+* ``rms_px``: per axis, the RMS of the error about its mean (the mean is the datum: the tracker's
+  reference is frame 0's estimate, itself an estimate);
+* ``crlb_px``: the Cramer-Rao bound of *that* image model (noise-free frames' exact derivative, gain and
+  offset as nuisance parameters, 8-bit rounding as variance 1/12), RMS over 8 frames spread over the
+  record, on the pixels the tracker uses (checkerboard: its target window; circle: the frame; points:
+  each point's window);
+* ``honesty``: per axis, std((error - mean error) / reported sigma).
+
+For points, every point is its own target (3 x 3 points, windows apart) and the ratios are pooled
+over the points (RMS of the per-point ratios; honesty over all samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io import Frame
+from ..synth._optics import (BoardScene, DiscScene, ImageModel, clean_frames, crlb_px, large_motion,
+                             model_jacobian, render_model, small_motion)
+
+__all__ = ["PsfCase", "psf_case", "TRACKERS", "MOTIONS"]
+
+TRACKERS = ("checkerboard", "circle", "points")
+MOTIONS = {"large": large_motion, "small": small_motion}
+FPS_HZ = 60.0
+_WINDOW_PX = 21
+_POINTS_XY = [(x, y) for y in (24.0, 48.0, 72.0) for x in (24.0, 48.0, 72.0)]
+
+
+@dataclass(frozen=True)
+class PsfCase:
+    """Result of one case (per axis x/y where two values)."""
+
+    tracker: str
+    model: str
+    motion: str
+    noise_sigma: float
+    rms_px: np.ndarray
+    crlb_px: np.ndarray
+    ratio: np.ndarray
+    honesty: np.ndarray
+    valid_fraction: float
+    systematic_px: np.ndarray  # the tracker's own estimate of its remaining systematic error (run.json), per axis
+
+    def as_dict(self) -> dict:
+        return {"tracker": self.tracker, "model": self.model, "motion": self.motion,
+                "noise_sigma": self.noise_sigma, "rms_px": self.rms_px.tolist(), "crlb_px": self.crlb_px.tolist(),
+                "ratio": self.ratio.tolist(), "honesty": self.honesty.tolist(),
+                "valid_fraction": self.valid_fraction, "systematic_px": self.systematic_px.tolist()}
+
+
+def _scene(tracker: str, seed: int):
+    if tracker == "checkerboard":
+        return BoardScene((64.37, 63.71)), (128, 128)
+    if tracker == "circle":
+        return DiscScene(((40.37, 39.71, 10.0, -150.0),), background=200.0), (80, 80)
+    if tracker == "points":
+        return DiscScene.speckle((96, 96), 60, seed + 101), (96, 96)
+    raise ValueError(f"tracker {tracker!r}: expected one of {', '.join(TRACKERS)}")
+
+
+def _track(tracker: str, frames: np.ndarray, correct_locking: bool = True):
+    from ..track import CheckerboardTracker, CircleTracker, FeatureTracker, run_trackers
+
+    video = [Frame(index=k, t_s=k / FPS_HZ, image=np.ascontiguousarray(f)) for k, f in enumerate(frames)]
+    if tracker == "checkerboard":
+        tr = CheckerboardTracker((3, 3))
+    elif tracker == "circle":
+        tr = CircleTracker(n_targets=1)
+    else:
+        tr = FeatureTracker(points_xy=_POINTS_XY, window_px=_WINDOW_PX, group=False)
+    out = run_trackers(video, [tr], correct_locking=correct_locking)[0]
+    return out if isinstance(out, list) else [out]
+
+
+def _masks(tracker: str, tracks, shape):
+    if tracker == "checkerboard":
+        x, y, w, h = (int(v) for v in tracks[0].settings["target_window_xywh_px"])
+        m = np.zeros(shape, bool)
+        m[y:y + h, x:x + w] = True
+        return [m]
+    if tracker == "circle":
+        return [np.ones(shape, bool)]
+    r = _WINDOW_PX // 2
+    out = []
+    for x, y in _POINTS_XY:
+        m = np.zeros(shape, bool)
+        m[int(y) - r:int(y) + r + 1, int(x) - r:int(x) + r + 1] = True
+        out.append(m)
+    return out
+
+
+def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *, n_frames: int = 240,
+             seed: int = 0, clean: np.ndarray | None = None, correct_locking: bool = True) -> PsfCase:
+    """Render, track and score one case (``clean``: the noise-free frames, when already rendered;
+    ``correct_locking``: remove the record's pixel-locking bias, as the trackers do by default)."""
+    scene, shape = _scene(tracker, seed)
+    offsets = MOTIONS[motion](n_frames, FPS_HZ)
+    if clean is None:
+        clean = clean_frames(scene, model, shape, offsets)
+    frames = render_model(scene, model, shape, offsets, noise_sigma=noise_sigma, seed=seed, clean=clean,
+                          fps_hz=FPS_HZ)
+    tracks = _track(tracker, frames, correct_locking)
+    truth = offsets - offsets[0]
+    ks = np.unique(np.linspace(0, n_frames - 1, 8).round().astype(int))
+    jac = [model_jacobian(scene, model, shape, offsets[k]) for k in ks]
+    ratios, errs_sig, rms_all, crlb_all, valid, sysm = [], [], [], [], [], []
+    for tr, mask in zip(tracks, _masks(tracker, tracks, shape)):
+        crlb = np.sqrt(np.mean([crlb_px(*j, noise_sigma, mask) ** 2 for j in jac], axis=0))
+        v = tr.target_valid
+        e = tr.target_dxy_px[v] - truth[v]
+        e = e - e.mean(axis=0)
+        sig = np.sqrt(np.stack([tr.target_cov_px2[v, 0, 0], tr.target_cov_px2[v, 1, 1]], axis=1))
+        rms = np.sqrt((e ** 2).mean(axis=0))
+        ratios.append(rms / crlb)
+        errs_sig.append(e / sig)
+        rms_all.append(rms)
+        crlb_all.append(crlb)
+        valid.append(v.mean())
+        sysm.append(np.asarray(tr.settings.get("systematic_px", [np.nan, np.nan]), float))
+    ratio = np.sqrt(np.mean(np.square(ratios), axis=0))
+    honesty = np.concatenate(errs_sig).std(axis=0)
+    return PsfCase(tracker, model.name, motion, float(noise_sigma), np.sqrt(np.mean(np.square(rms_all), axis=0)),
+                   np.sqrt(np.mean(np.square(crlb_all), axis=0)), ratio, honesty, float(np.mean(valid)),
+                   np.nanmax(np.array(sysm), axis=0) if np.isfinite(sysm).any() else np.full(2, np.nan))

@@ -1,0 +1,367 @@
+"""A family of camera image models for accuracy tests: optics, pixel aperture, in-camera processing, codecs.
+
+Independent of :mod:`optivib.synth._render` (whose frames are a Gaussian-blurred scene integrated over
+the whole pixel, exactly): here the scene is integrated exactly over the cells of a fine grid
+(``oversample`` cells per pixel and axis), the optics are applied there, each pixel then integrates
+the cells of its aperture, and what a camera does to the sampled image follows:
+
+1. the scene's exact mean over each fine cell (:class:`BoardScene`, :class:`DiscScene`);
+2. optics on the fine grid: a Gaussian blur (``blur_sigma_xy_px``, anisotropic if the two differ) and/or
+   defocus (a uniform disc, ``defocus_radius_px``);
+3. the pixel aperture: the mean over the central ``fill_factor`` of the pixel per axis (1: the whole
+   pixel; 0.5 and 0.25: microlens-less sensors with a small photodiode), at pixel centres on the
+   integer grid (x = column, y = row);
+4. after sampling: a discrete (sampled) Gaussian kernel (``discrete_sigma_px``, as image processors
+   filter), unsharp-mask sharpening (``sharpen``: ``I + a (I - G_1px * I)``), Bayer mosaic + bilinear
+   demosaicing + white balance + BT.601 luma (``bayer``);
+5. additive white Gaussian noise and 8-bit rounding;
+6. a codec: JPEG at ``quality`` or H.264 (libx264, yuv420p) at ``crf``.
+
+Steps 1-4 are linear in the scene and continuous in its position, so the noise-free frames of steps
+1-4 have an exact derivative with respect to the motion (central differences,
+:func:`model_jacobian`), which gives the Cramer-Rao bound of *that* image model.  The fine grid's
+cells are exact area means, so the only approximation is the optics' kernel sampled at ``1/oversample``
+px (it is integrated over each cell for the Gaussian), which moves an edge's centroid by far less than
+1e-4 px at 32 cells (separable scenes and optics) and < 4e-4 px at 16 (the rest).
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+from scipy import ndimage, signal, special
+
+__all__ = ["ImageModel", "BoardScene", "DiscScene", "IMAGE_MODELS", "render_model", "clean_frames", "model_jacobian", "crlb_px",
+           "large_motion", "small_motion"]
+
+
+@dataclass(frozen=True)
+class ImageModel:
+    """How a camera forms the image (see the module docstring for the order of the steps)."""
+
+    name: str
+    blur_sigma_xy_px: tuple[float, float] = (0.0, 0.0)
+    defocus_radius_px: float = 0.0
+    fill_factor: float = 1.0
+    discrete_sigma_px: float = 0.0
+    sharpen: float = 0.0
+    bayer: bool = False
+    codec: str | None = None          # None, "jpeg" or "h264"
+    quality: int = 0                  # JPEG quality (0-100) or x264 crf
+
+    @property
+    def band_limited(self) -> bool:
+        """Blurred enough before sampling that no estimator suffers pixel locking (total edge sigma >= 0.7 px
+        on both axes from the optics alone)."""
+        s = min(self.blur_sigma_xy_px)
+        s_def = self.defocus_radius_px / 2.0  # a disc of radius R has sigma R/2 per axis
+        return float(np.hypot(s, s_def)) >= 0.7
+
+
+#: The family the accuracy table runs over.
+IMAGE_MODELS = (
+    ImageModel("gauss0.7", blur_sigma_xy_px=(0.7, 0.7)),
+    ImageModel("gauss0.7+sharpen", blur_sigma_xy_px=(0.7, 0.7), sharpen=0.8),
+    ImageModel("aniso0.5x1.1", blur_sigma_xy_px=(0.5, 1.1)),
+    ImageModel("area+discrete0.7", discrete_sigma_px=0.7),
+    ImageModel("fill100+gauss0.5", blur_sigma_xy_px=(0.5, 0.5)),
+    ImageModel("fill50+gauss0.5", blur_sigma_xy_px=(0.5, 0.5), fill_factor=0.5),
+    ImageModel("fill25+gauss0.5", blur_sigma_xy_px=(0.5, 0.5), fill_factor=0.25),
+    ImageModel("defocus1.5", defocus_radius_px=1.5),
+    ImageModel("bayer+gauss0.5", blur_sigma_xy_px=(0.5, 0.5), bayer=True),
+    ImageModel("jpeg90+gauss0.7", blur_sigma_xy_px=(0.7, 0.7), codec="jpeg", quality=90),
+    ImageModel("h264crf18+gauss0.7", blur_sigma_xy_px=(0.7, 0.7), codec="h264", quality=18),
+    ImageModel("h264crf23+gauss0.7", blur_sigma_xy_px=(0.7, 0.7), codec="h264", quality=23),
+)
+
+
+# -- scenes: exact means over the cells of a fine grid ------------------------------------------------
+
+def _cell_edges(n_px: int, S: int) -> np.ndarray:
+    """Coordinates (px) of the boundaries of the ``n_px * S`` fine cells along one axis (pixel 0 spans -0.5..0.5)."""
+    return -0.5 + np.arange(n_px * S + 1) / S
+
+
+@dataclass(frozen=True)
+class BoardScene:
+    """An axis-aligned checkerboard of ``squares`` squares of ``square_px`` (dark square at the top left) on a
+    light plate, centred at ``center_xy_px`` (the worst case for pixel locking: every edge at one phase)."""
+
+    center_xy_px: tuple[float, float]
+    squares: tuple[int, int] = (4, 4)
+    square_px: float = 20.0
+    dark: float = 40.0
+    light: float = 210.0
+
+    def _antiderivatives(self, u: np.ndarray, c: float, n: int):
+        """Integrals from -inf to ``u`` of the board's indicator b and of its alternating sign q (+1 first)."""
+        a = self.square_px
+        t = np.clip(u - (c - 0.5 * n * a), 0.0, n * a)
+        k = np.floor(t / a)
+        r = t - k * a
+        # sum of the full squares (+a, -a, ...) then the part of the current one
+        full = np.where(k % 2 == 1, a, 0.0)
+        q = full + np.where(k % 2 == 0, 1.0, -1.0) * r
+        q = np.where(t >= n * a, np.where(n % 2 == 1, a, 0.0), q)
+        return t, q
+
+    def terms(self, shape: tuple[int, int], S: int, offset_xy_px):
+        """The cell means as a sum of separable terms ``const + sum_k c_k outer(v_y, v_x)``: ``(const, [(c, vy, vx)])``."""
+        h, w = shape
+        cx = self.center_xy_px[0] + float(offset_xy_px[0])
+        cy = self.center_xy_px[1] + float(offset_xy_px[1])
+        bx, qx = (np.diff(v) * S for v in self._antiderivatives(_cell_edges(w, S), cx, self.squares[0]))
+        by, qy = (np.diff(v) * S for v in self._antiderivatives(_cell_edges(h, S), cy, self.squares[1]))
+        # dark where q(x) q(y) = +1: light - (light - dark) (b b + q q) / 2
+        c = -0.5 * (self.light - self.dark)
+        return float(self.light), [(c, by, bx), (c, qy, qx)]
+
+    def cells(self, shape: tuple[int, int], S: int, offset_xy_px) -> np.ndarray:
+        const, terms = self.terms(shape, S, offset_xy_px)
+        return const + sum(c * np.outer(vy, vx) for c, vy, vx in terms)
+
+
+@dataclass(frozen=True)
+class DiscScene:
+    """Discs ``(x, y, radius, level change)`` on a uniform background; the cell means of each disc's
+    indicator are integrated with ``sub`` x ``sub`` samples per fine cell where the boundary crosses it."""
+
+    discs: tuple[tuple[float, float, float, float], ...]
+    background: float = 200.0
+    sub: int = 8
+
+    @staticmethod
+    def speckle(shape: tuple[int, int], n: int, seed: int, *, radius_px=(1.5, 3.5), border_px: int = 12,
+                background: float = 128.0, contrast: float = 90.0) -> "DiscScene":
+        """Random sharp dots (a sprayed speckle pattern) of either sign, kept ``border_px`` from the edges."""
+        rng = np.random.default_rng(seed)
+        h, w = shape
+        xs = rng.uniform(border_px, w - border_px, n)
+        ys = rng.uniform(border_px, h - border_px, n)
+        rs = rng.uniform(*radius_px, n)
+        vs = rng.choice([-1.0, 1.0], n) * rng.uniform(0.5, 1.0, n) * contrast
+        return DiscScene(tuple(zip(xs, ys, rs, vs)), background=background)
+
+    def cells(self, shape: tuple[int, int], S: int, offset_xy_px) -> np.ndarray:
+        h, w = shape
+        out = np.full((h * S, w * S), float(self.background))
+        ox, oy = float(offset_xy_px[0]), float(offset_xy_px[1])
+        m = self.sub
+        frac = (np.arange(m) + 0.5) / m
+        for x, y, r, v in self.discs:
+            x, y = x + ox, y + oy
+            j0, j1 = max(int(np.floor((x - r + 0.5) * S)) - 1, 0), min(int(np.ceil((x + r + 0.5) * S)) + 1, w * S)
+            i0, i1 = max(int(np.floor((y - r + 0.5) * S)) - 1, 0), min(int(np.ceil((y + r + 0.5) * S)) + 1, h * S)
+            xc = -0.5 + (np.arange(j0, j1) + 0.5) / S
+            yc = -0.5 + (np.arange(i0, i1) + 0.5) / S
+            d = np.hypot(xc[None, :] - x, yc[:, None] - y)
+            cov = (d <= r).astype(float)
+            edge = np.abs(d - r) < 0.75 / S  # cells the boundary may cross: integrate with sub-samples
+            ii, jj = np.nonzero(edge)
+            if ii.size:
+                sx = -0.5 + (j0 + jj[:, None] + frac[None, :]) / S - x       # (k, m)
+                sy = -0.5 + (i0 + ii[:, None] + frac[None, :]) / S - y
+                inside = (sx[:, None, :] ** 2 + sy[:, :, None] ** 2) <= r * r  # (k, m, m)
+                cov[ii, jj] = inside.mean(axis=(1, 2))
+            out[i0:i1, j0:j1] += v * cov
+        return out
+
+
+# -- image formation ---------------------------------------------------------------------------------
+
+def _cell_gaussian(sigma_cells: float) -> np.ndarray:
+    """1-D Gaussian integrated over unit cells (erf differences), normalised; radius 4 sigma."""
+    r = max(int(np.ceil(4 * sigma_cells)), 1)
+    e = (np.arange(-r, r + 2) - 0.5) / (np.sqrt(2.0) * sigma_cells)
+    k = np.diff(special.erf(e))
+    return k / k.sum()
+
+
+def _disc_kernel(radius_cells: float) -> np.ndarray:
+    r = int(np.ceil(radius_cells)) + 1
+    sub = 8
+    g = (np.arange(-r * sub, (r + 1) * sub) + 0.5) / sub - 0.5
+    inside = (g[None, :] ** 2 + g[:, None] ** 2) <= radius_cells ** 2
+    k = inside.reshape(2 * r + 1, sub, 2 * r + 1, sub).mean(axis=(1, 3))
+    return k / k.sum()
+
+
+def _sampled_gaussian(img: np.ndarray, sigma_px: float) -> np.ndarray:
+    return ndimage.gaussian_filter(img, sigma_px, mode="nearest", truncate=3.0)
+
+
+_BAYER_GAINS = np.array([0.55, 1.0, 0.75])  # raw R, G, B response to a grey scene (white balance undoes it)
+
+
+def _bayer_luma(img: np.ndarray) -> np.ndarray:
+    """RGGB mosaic of a grey image, bilinear demosaic (OpenCV), white balance, BT.601 luma."""
+    import cv2
+
+    h, w = img.shape
+    gains = np.empty((h, w))
+    gains[0::2, 0::2] = _BAYER_GAINS[0]
+    gains[0::2, 1::2] = _BAYER_GAINS[1]
+    gains[1::2, 0::2] = _BAYER_GAINS[1]
+    gains[1::2, 1::2] = _BAYER_GAINS[2]
+    raw = np.clip(np.rint(img * gains * 256.0), 0, 65535).astype(np.uint16)
+    # OpenCV names a pattern by the second row's second and third pixels: RGGB from (0, 0) is its "BG"
+    bgr = cv2.cvtColor(raw, cv2.COLOR_BayerBG2BGR).astype(np.float64) / 256.0
+    b, g, r = bgr[..., 0] / _BAYER_GAINS[2], bgr[..., 1] / _BAYER_GAINS[1], bgr[..., 2] / _BAYER_GAINS[0]
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+def _aperture_1d(v: np.ndarray, model: ImageModel, sigma_px: float, S: int) -> np.ndarray:
+    """One axis of steps 2-3 on a separable term: Gaussian optics, then the mean over the aperture's cells."""
+    if sigma_px > 0:
+        v = ndimage.convolve1d(v, _cell_gaussian(sigma_px * S), mode="nearest")
+    n = int(round(model.fill_factor * S))
+    if n < 1 or (S - n) % 2:
+        raise ValueError(f"fill factor {model.fill_factor}: needs a whole, centred number of the {S} cells")
+    a = (S - n) // 2
+    return v.reshape(-1, S)[:, a:a + n].mean(axis=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_matrix(n_px: int, model: ImageModel, sigma_px: float, S: int) -> np.ndarray:
+    """(n_px, n_px * S): the weight of each cell in each pixel (Gaussian optics, then the aperture's mean);
+    rows renormalised at the image border, as the "nearest" edge mode keeps a uniform field uniform."""
+    eye = np.eye(n_px * S)
+    if sigma_px > 0:
+        eye = ndimage.convolve1d(eye, _cell_gaussian(sigma_px * S), axis=1, mode="constant")
+    n = int(round(model.fill_factor * S))
+    a = (S - n) // 2
+    M = eye.reshape(n_px * S, n_px, S)[:, :, a:a + n].mean(axis=2).T  # (n_px, n_cells)
+    return M / M.sum(axis=1, keepdims=True)
+
+
+def _oversample(scene, model: ImageModel) -> int:
+    """Cells per pixel: 32 for separable scenes and optics (cheap), else 16 - at least 4 cells per blur sigma
+    and per aperture; the fine grid then moves an edge by < 4e-4 px (measured against 32 cells)."""
+    return 32 if hasattr(scene, "terms") and model.defocus_radius_px == 0 else 16
+
+
+def _noise_free(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, S: int | None = None) -> np.ndarray:
+    """Steps 1-4 (linear in the scene): float64 frame."""
+    S = S or _oversample(scene, model)
+    sx, sy = model.blur_sigma_xy_px
+    h, w = shape
+    if hasattr(scene, "terms") and model.defocus_radius_px == 0:
+        const, terms = scene.terms(shape, S, offset_xy_px)
+        img = const + sum(c * np.outer(_aperture_1d(vy, model, sy, S), _aperture_1d(vx, model, sx, S))
+                          for c, vy, vx in terms)
+    elif model.defocus_radius_px == 0:
+        # separable optics and aperture: each pixel is a weighted sum of the cells, img = My @ fine @ Mx.T
+        fine = scene.cells(shape, S, offset_xy_px)
+        img = _pixel_matrix(h, model, sy, S) @ fine @ _pixel_matrix(w, model, sx, S).T
+    else:
+        fine = scene.cells(shape, S, offset_xy_px)
+        if sx > 0:
+            fine = ndimage.convolve1d(fine, _cell_gaussian(sx * S), axis=1, mode="nearest")
+        if sy > 0:
+            fine = ndimage.convolve1d(fine, _cell_gaussian(sy * S), axis=0, mode="nearest")
+        k = _disc_kernel(model.defocus_radius_px * S)
+        pad = k.shape[0] // 2
+        fine = signal.fftconvolve(np.pad(fine, pad, mode="edge"), k, mode="valid")
+        n = int(round(model.fill_factor * S))
+        if n < 1 or (S - n) % 2:
+            raise ValueError(f"fill factor {model.fill_factor}: needs a whole, centred number of the {S} cells")
+        a = (S - n) // 2
+        img = fine.reshape(h, S, w, S)[:, a:a + n, :, a:a + n].mean(axis=(1, 3))
+    if model.discrete_sigma_px > 0:
+        img = _sampled_gaussian(img, model.discrete_sigma_px)
+    if model.sharpen > 0:
+        img = img + model.sharpen * (img - _sampled_gaussian(img, 1.0))
+    if model.bayer:
+        img = _bayer_luma(img)
+    return img
+
+
+def _encode_h264(frames: np.ndarray, crf: int, fps_hz: float = 60.0) -> np.ndarray:
+    import av
+
+    n, h, w = frames.shape
+    buf = io.BytesIO()
+    chroma = np.full((h // 2, w), 128, np.uint8)
+    with av.open(buf, "w", format="mp4") as c:
+        st = c.add_stream("libx264", rate=Fraction(int(fps_hz)))
+        st.width, st.height, st.pix_fmt = w, h, "yuv420p"
+        st.options = {"crf": str(int(crf)), "preset": "medium"}
+        for k, f in enumerate(frames):
+            vf = av.VideoFrame.from_ndarray(np.concatenate([f, chroma]), format="yuv420p")
+            vf.pts = k
+            for p in st.encode(vf):
+                c.mux(p)
+        for p in st.encode():
+            c.mux(p)
+    buf.seek(0)
+    with av.open(buf, "r") as c:
+        out = np.stack([fr.reformat(format="gray").to_ndarray() for fr in c.decode(video=0)])
+    return out
+
+
+def render_model(scene, model: ImageModel, shape: tuple[int, int], offsets_xy_px: np.ndarray, *,
+                 noise_sigma: float, seed: int = 0, oversample: int | None = None, fps_hz: float = 60.0,
+                 clean: np.ndarray | None = None) -> np.ndarray:
+    """8-bit frames ``(n, h, w)`` of ``scene`` moved by ``offsets_xy_px[k]`` in frame ``k``.
+
+    ``clean``: the noise-free float frames of steps 1-4, if already rendered (one set serves all noise
+    levels)."""
+    offsets = np.asarray(offsets_xy_px, float)
+    if clean is None:
+        clean = np.stack([_noise_free(scene, model, shape, d, oversample) for d in offsets])
+    rng = np.random.default_rng(seed)
+    frames = np.clip(np.rint(clean + noise_sigma * rng.standard_normal(clean.shape)), 0, 255).astype(np.uint8)
+    if model.codec == "jpeg":
+        import cv2
+
+        frames = np.stack([cv2.imdecode(cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, int(model.quality)])[1],
+                                        cv2.IMREAD_GRAYSCALE) for f in frames])
+    elif model.codec == "h264":
+        frames = _encode_h264(frames, model.quality, fps_hz)
+    elif model.codec is not None:
+        raise ValueError(f"codec {model.codec!r}: expected None, 'jpeg' or 'h264'")
+    return frames
+
+
+def clean_frames(scene, model: ImageModel, shape: tuple[int, int], offsets_xy_px, *, oversample: int | None = None):
+    """The noise-free float frames of steps 1-4 (to pass as ``clean`` to :func:`render_model`)."""
+    return np.stack([_noise_free(scene, model, shape, d, oversample) for d in np.asarray(offsets_xy_px, float)])
+
+
+def model_jacobian(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, *, oversample: int | None = None,
+                   step_px: float = 2e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(I, dI/dx, dI/dy)`` of the noise-free frame (steps 1-4) at ``offset_xy_px``, central differences."""
+    d = np.asarray(offset_xy_px, float)
+    f = lambda e: _noise_free(scene, model, shape, d + e, oversample)  # noqa: E731
+    I0 = f(np.zeros(2))
+    gx = (f(np.array([step_px, 0.0])) - f(np.array([-step_px, 0.0]))) / (2 * step_px)
+    gy = (f(np.array([0.0, step_px])) - f(np.array([0.0, -step_px]))) / (2 * step_px)
+    return I0, gx, gy
+
+
+def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, mask=None) -> np.ndarray:
+    """Cramer-Rao bound (x, y) of a translation with gain and offset as nuisance parameters, for white noise
+    of ``noise_sigma`` plus 8-bit rounding (variance 1/12), over the pixels of ``mask`` (default all), px."""
+    m = np.ones(I0.shape, bool) if mask is None else np.asarray(mask, bool)
+    J = np.stack([gx[m], gy[m], I0[m], np.ones(int(m.sum()))], axis=1)
+    F = J.T @ J / (noise_sigma ** 2 + 1.0 / 12.0)
+    return np.sqrt(np.diag(np.linalg.inv(F))[:2])
+
+
+def large_motion(n: int, fps_hz: float = 60.0) -> np.ndarray:
+    """(n, 2) px: a 2-D vibration of 2.6 / 2.1 px amplitude at 0.9 / 1.3 Hz on a slow drift, which visits every
+    sub-pixel phase (at most 0.3 px per frame at 60 fps)."""
+    t = np.arange(n) / fps_hz
+    return np.stack([2.6 * np.sin(2 * np.pi * 0.9 * t + 0.3) + 0.35 * t,
+                     2.1 * np.sin(2 * np.pi * 1.3 * t + 1.1) - 0.25 * t], axis=1)
+
+
+def small_motion(n: int, fps_hz: float = 60.0) -> np.ndarray:
+    """(n, 2) px: a 2-D vibration of 0.15 / 0.12 px amplitude at 2.0 / 3.24 Hz (a fraction of a pixel)."""
+    t = np.arange(n) / fps_hz
+    return np.stack([0.15 * np.sin(2 * np.pi * 2.0 * t + 0.3),
+                     0.12 * np.sin(2 * np.pi * 3.236 * t + 1.1)], axis=1)

@@ -1,0 +1,238 @@
+"""Pixel locking measured from the record itself, removed, and its uncertainty put into sigma.
+
+Why: a sub-pixel registration (or edge fit) of a sampled image has a systematic error that is a
+periodic function of the target's position on the pixel grid - "pixel locking" (Westerweel 1997 for
+PIV; Schreier, Braasch & Sutton 2000 for DIC).  Its size depends on how the camera formed the image:
+optics, the pixel's fill factor, a discrete filter after sampling (sharpening, demosaicing, scaling),
+and none of it can be read from one frame: a sampled image that was aliased and then filtered looks
+just like a band-limited one.  A parametric blur model fitted to the edges (what the checkerboard
+tracker's anti-aliasing filter uses) removes the bias only when the camera is that model.
+
+What the record shows without any model of the optics: a rigid target translated by ``u`` is imaged
+identically after a shift of one pixel (two on a Bayer sensor, whose colour lattice repeats every
+2 px), so the error is ``e(u) = e(u + P)``, ``P`` = 1 or 2 px, per axis.  A record whose motion
+visits every phase, and whose true motion is smooth on the scale of a few frames, separates the two::
+
+    x_k = s(t_k) + sum_j a_j sin(2 pi f_j u_k) + b_j cos(2 pi f_j u_k) + noise,
+
+with ``s`` a cubic B-spline in time (knots every ``dk`` frames, chosen by AIC from 4 to 48) and the
+harmonics ``f_j`` = 1, 2, 3 cycles/px (period 1) and 0.5, 1.5 (period 2), fitted by weighted least
+squares (weights ``1/sigma^2``) per axis on the whole target.  The bias is removed when it is
+significant (F test, p < 1e-3) and every phase bin (0.1 period) holds samples.  The samples' sigma
+then follows the record: the per-frame sigma comes from the registration residual, which held the
+template's misfit at other phases, so it is scaled by the scatter about the fit (``sqrt(chi2/dof)``,
+within 0.5-2), and the variance of the removed function at each sample (its coefficients'
+covariance) is added.
+Each point of the target is corrected with its own coefficients on the same spline spacing.  When
+the motion does not cover the phases (less than a pixel in all) the bias cannot be measured this way;
+``settings["pixel_locking"]`` then says so, and a warning names the target when its measured edges are
+sharp (total edge blur < 0.5 px) so that the bias may exceed its sigma.
+
+References
+----------
+J. Westerweel (1997). Fundamentals of digital particle image velocimetry. Meas. Sci. Technol. 8, 1379.
+H. W. Schreier, J. R. Braasch, M. A. Sutton (2000). Systematic errors in digital image correlation caused
+by intensity interpolation. Opt. Eng. 39(11), 2915-2921.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+from scipy import sparse, stats
+from scipy.interpolate import BSpline
+from scipy.sparse.linalg import spsolve
+
+from ._result import Tracks
+
+__all__ = ["correct_pixel_locking", "LOCKING_FREQS_PER_PX"]
+
+log = logging.getLogger(__name__)
+
+#: harmonics of the phase function, cycles/px: period 1 (1, 2, 3) and period 2 (0.5, 1.5)
+LOCKING_FREQS_PER_PX = (1.0, 2.0, 3.0, 0.5, 1.5)
+_KNOT_FRAMES = (4, 6, 8, 12, 16, 24, 32, 48)
+_MIN_SAMPLES = 60
+_P_SIGNIFICANT = 1e-3
+_BINS = 10
+
+
+def _harmonics(u: np.ndarray, freqs) -> np.ndarray:
+    return np.concatenate([np.stack([np.sin(2 * np.pi * f * u), np.cos(2 * np.pi * f * u)], axis=1)
+                           for f in freqs], axis=1) if freqs else np.zeros((u.size, 0))
+
+
+def _covered(u: np.ndarray, period: float) -> bool:
+    """Every 1/10 of the period holds at least 2 % of the samples (and 3)."""
+    h = np.bincount(np.floor((u / period % 1.0) * _BINS).astype(int) % _BINS, minlength=_BINS)
+    return bool(h.min() >= max(3, 0.02 * u.size))
+
+
+def _spline_basis(k: np.ndarray, dk: int):
+    lo, hi = float(k.min()), float(k.max())
+    inner = np.arange(lo, hi + dk, dk, dtype=float)
+    inner[-1] = max(inner[-1], hi)
+    knots = np.r_[[inner[0]] * 3, inner, [inner[-1]] * 3]
+    return BSpline.design_matrix(k.astype(float), knots, 3).tocsc()
+
+
+def _solve(B, F, x, w):
+    """Weighted LS of ``x ~ B c + F a``: (a, cov_a (unscaled), chi2, n_params)."""
+    nb = B.shape[1]
+    Bw = sparse.diags(w) @ B
+    Fw = F * w[:, None]
+    xw = x * w
+    N = sparse.bmat([[Bw.T @ Bw, sparse.csc_matrix(Bw.T @ Fw)],
+                     [sparse.csc_matrix(Fw.T @ Bw), sparse.csc_matrix(Fw.T @ Fw)]], format="csc")
+    # a tiny ridge keeps knot intervals without samples (gaps) from making N singular
+    N = N + sparse.identity(N.shape[0], format="csc") * (1e-10 * float(N.diagonal().mean()))
+    rhs = np.r_[Bw.T @ xw, Fw.T @ xw]
+    c = spsolve(N, rhs)
+    r = xw - Bw @ c[:nb] - Fw @ c[nb:]
+    if F.shape[1]:
+        # covariance of the harmonic coefficients: the F block of inv(N) via the Schur complement
+        X = spsolve((Bw.T @ Bw + sparse.identity(nb, format="csc") * (1e-10 * float(N.diagonal().mean()))).tocsc(),
+                    sparse.csc_matrix(Bw.T @ Fw))
+        X = X.toarray() if sparse.issparse(X) else np.asarray(X).reshape(nb, -1)
+        S = Fw.T @ Fw - (Fw.T @ Bw) @ X
+        cov_a = np.linalg.inv(S)
+    else:
+        cov_a = np.zeros((0, 0))
+    return c[nb:], cov_a, float(r @ r), N.shape[0]
+
+
+@dataclasses.dataclass
+class _AxisFit:
+    freqs: tuple
+    a: np.ndarray
+    cov: np.ndarray
+    applied: bool
+    p_value: float
+    amplitude_px: float
+    scale: float  # chi2 / dof of the fit: the scatter about the fitted model relative to the reported variance
+
+
+def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
+    u = x_ref + x
+    w = 1.0 / s
+    B = _spline_basis(k, dk)
+    F = _harmonics(u, freqs)
+    a, cov, chi1, m1 = _solve(B, F, x, w)
+    _, _, chi0, m0 = _solve(B, np.zeros((x.size, 0)), x, w)
+    dof = x.size - m1
+    if dof <= 10 or chi1 <= 0:
+        return None
+    scale = chi1 / dof  # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter
+    fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / scale
+    p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
+    g = _harmonics(np.linspace(0.0, 2.0, 201), freqs) @ a
+    return _AxisFit(tuple(freqs), a, cov * scale, p < _P_SIGNIFICANT, p, float(0.5 * np.ptp(g)), float(scale))
+
+
+def _choose_knots(k, x, s, x_ref, freqs) -> int:
+    best = None
+    w = 1.0 / s
+    F = _harmonics(x_ref + x, freqs)
+    for dk in _KNOT_FRAMES:
+        if (k.max() - k.min()) / dk < 3:
+            break
+        B = _spline_basis(k, dk)
+        _, _, chi, m = _solve(B, F, x, w)
+        aic = x.size * np.log(max(chi, 1e-300) / x.size) + 2 * m
+        if best is None or aic < best[0]:
+            best = (aic, dk)
+    return best[1] if best else _KNOT_FRAMES[-1]
+
+
+def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
+    return np.sqrt(cov[..., ax, ax])
+
+
+def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None) -> Tracks:
+    """The record's own pixel-locking bias removed from ``tracks`` (see the module docstring).
+
+    ``settings["pixel_locking"]`` records, per axis: whether the phases were covered (``observable``),
+    the fitted amplitude (half the peak-to-peak of the phase function, px), the F test's p-value,
+    whether the correction was applied, the spline's knot spacing (frames) and the RMS of the
+    systematic sigma added; ``settings["systematic_px"]`` the RMS systematic term per axis (0 when
+    nothing was removed).  ``edge_sigma_px``: the target's measured total edge blur, for the warning
+    when the bias cannot be measured.
+    """
+    k = np.asarray(tracks.frame, float)
+    tv = np.asarray(tracks.target_valid, bool) & np.all(np.isfinite(tracks.target_dxy_px), axis=1)
+    info = {"method": "record self-calibration (periodic in position, smooth in time)",
+            "freqs_per_px": list(LOCKING_FREQS_PER_PX)}
+    if tv.sum() < _MIN_SAMPLES:
+        info.update(observable=[False, False], reason=f"fewer than {_MIN_SAMPLES} valid samples")
+        return dataclasses.replace(tracks, settings={**tracks.settings, "pixel_locking": info,
+                                                     "systematic_px": [float("nan")] * 2})
+    D = np.array(tracks.target_dxy_px, float)
+    C = np.array(tracks.target_cov_px2, float)
+    PD = np.array(tracks.point_dxy_px, float)
+    PS = np.array(tracks.point_sigma_px, float)
+    ref = np.asarray(tracks.target_ref_xy_px, float)
+    pref = np.asarray(tracks.point_ref_xy_px, float)
+    axes, sys_rms = [], []
+    for ax in range(2):
+        x = D[tv, ax]
+        s = np.maximum(_axis_sigma(C[tv], ax), 1e-12)
+        u = ref[ax] + x
+        freqs = tuple(f for f in LOCKING_FREQS_PER_PX if _covered(u, 1.0 if f >= 1 else 2.0))
+        entry = {"observable": bool(freqs), "span_px": float(np.ptp(x))}
+        if not freqs:
+            axes.append(entry)
+            sys_rms.append(float("nan"))
+            continue
+        dk = _choose_knots(k[tv], x, s, ref[ax], freqs)
+        fit = _fit_axis(k[tv], x, s, ref[ax], dk, freqs)
+        if fit is None:
+            entry.update(observable=False)
+            axes.append(entry)
+            sys_rms.append(float("nan"))
+            continue
+        entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
+                     p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk))
+        if fit.applied:
+            g = _harmonics(u, freqs) - _harmonics(np.array([ref[ax]]), freqs)
+            D[tv, ax] = x - g @ fit.a
+            var = np.einsum("ij,jk,ik->i", g, fit.cov, g)
+            # the per-frame sigma comes from the registration residual, which held the template's misfit
+            # at other phases - the part just removed: the record's scatter about the fit says how much
+            # of the variance remains (clipped: a poor fit of the motion must not make sigma 10x larger)
+            f = float(np.clip(fit.scale, 0.25, 4.0))
+            C[tv, ax, :] *= np.sqrt(f)
+            C[tv, :, ax] *= np.sqrt(f)
+            C[tv, ax, ax] += var
+            entry["sigma_scale"] = float(np.sqrt(f))
+            sys_rms.append(float(np.sqrt(var.mean())))
+            # each point: its own phase function on the same spline spacing
+            for j in range(PD.shape[1]):
+                pv = np.all(np.isfinite(PD[:, j]), axis=1) & np.isfinite(PS[:, j])
+                if pv.sum() < _MIN_SAMPLES:
+                    continue
+                xp = PD[pv, j, ax]
+                pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, freqs)
+                if pf is not None and pf.applied:
+                    gp = _harmonics(pref[j, ax] + xp, freqs) - _harmonics(np.array([pref[j, ax]]), freqs)
+                    PD[pv, j, ax] = xp - gp @ pf.a
+        else:
+            sys_rms.append(0.0)
+        axes.append(entry)
+    info["axes"] = axes
+    if not all(a["observable"] for a in axes):
+        sharp = edge_sigma_px is not None and np.isfinite(edge_sigma_px) and edge_sigma_px < 0.5
+        span = "/".join(f"{a['span_px']:.2g}" for a in axes)
+        if sharp:
+            info["warning"] = (f"edges sharp (total edge blur {edge_sigma_px:.2f} px) and pixel locking not "
+                               f"measurable from this record: its bias may exceed sigma")
+            log.warning("%s: its edges are sharp (total edge blur %.2f px) and it moves only %s px along x/y: "
+                        "pixel locking, which a record visiting every sub-pixel phase measures and removes, is "
+                        "not measurable here, and its bias may exceed the reported sigma", tracks.target,
+                        edge_sigma_px, span)
+        else:
+            log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every "
+                     "sub-pixel phase must be visited): not removed", tracks.target, span)
+    return dataclasses.replace(tracks, target_dxy_px=D, target_cov_px2=C, point_dxy_px=PD,
+                               settings={**tracks.settings, "pixel_locking": info, "systematic_px": sys_rms})

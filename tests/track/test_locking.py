@@ -1,0 +1,144 @@
+"""Pixel locking measured from the record (optivib.track._locking) and accuracy across camera image models.
+
+The image models are those of optivib.synth._optics, a renderer independent of optivib.synth's: the scene's
+exact cell means on a fine grid, optics there, the pixel aperture, then the camera's processing.
+"""
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+
+from optivib.evaluate._psf import psf_case
+from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, crlb_px, model_jacobian
+from optivib.track import Reason, Tracks
+from optivib.track._locking import correct_pixel_locking
+
+MODELS = {m.name: m for m in IMAGE_MODELS}
+N = 240
+RATIO_GOAL = 1.5                 # issue 13: RMS <= 1.5 x the image model's CRLB at noise 2
+HONESTY = (0.8, 1.25)            # std(error / sigma)
+
+
+def _tracks(dxy, sigma, ref=(50.3, 40.7)):
+    n = len(dxy)
+    cov = np.zeros((n, 2, 2))
+    cov[:, 0, 0] = cov[:, 1, 1] = sigma ** 2
+    return Tracks(target="t", frame=np.arange(n), t_s=np.arange(n) / 60.0, point_ref_xy_px=np.array([ref]),
+                  point_dxy_px=dxy[:, None, :].copy(), point_sigma_px=np.full((n, 1), sigma),
+                  point_valid=np.ones((n, 1), bool), point_reason=np.zeros((n, 1), np.int8),
+                  target_ref_xy_px=np.array(ref), target_dxy_px=dxy.copy(), target_cov_px2=cov,
+                  target_valid=np.ones(n, bool), target_reason=np.full(n, int(Reason.OK), np.int8))
+
+
+def _bias(u):
+    """A pixel-locking function: period 1 px plus a period-2 px part (Bayer), 6 mpx peak."""
+    return 0.004 * np.sin(2 * np.pi * u) + 0.001 * np.cos(4 * np.pi * u) + 0.0015 * np.sin(np.pi * u + 0.4)
+
+
+def test_locking_removed_from_a_record_that_visits_every_phase():
+    rng = np.random.default_rng(1)
+    t = np.arange(600) / 60.0
+    true = np.stack([2.4 * np.sin(2 * np.pi * 0.7 * t), 1.8 * np.sin(2 * np.pi * 1.1 * t + 1.0)], axis=1)
+    ref = np.array([50.3, 40.7])
+    sigma = 0.001
+    meas = true + (_bias(ref + true) - _bias(ref)) + sigma * rng.standard_normal(true.shape)
+    out = correct_pixel_locking(_tracks(meas, sigma, tuple(ref)))
+    info = out.settings["pixel_locking"]
+    assert all(a["observable"] and a["applied"] for a in info["axes"])
+    e_before = (meas - true) - (meas - true).mean(axis=0)
+    e_after = (out.target_dxy_px - true) - (out.target_dxy_px - true).mean(axis=0)
+    # bias RMS ~3 mpx, noise 1 mpx: after, the noise plus the fitted function's own error (10 coefficients
+    # from 600 samples: ~sqrt(20/600) sigma), so within 15 % of sigma
+    assert np.all(e_before.std(axis=0) > 2.5 * sigma)
+    assert np.all(e_after.std(axis=0) < 1.15 * sigma)
+    # amplitude recovered: the peak of the function above, 1 % of the grid
+    u = np.linspace(0, 2, 401)
+    assert info["axes"][0]["amplitude_px"] == pytest.approx(0.5 * np.ptp(_bias(u)), rel=0.1)
+    # sigma honest afterwards, and the systematic term recorded
+    sig = np.sqrt(out.target_cov_px2[:, 0, 0])
+    assert 0.8 < (e_after[:, 0] / sig).std() < 1.25
+    assert 0 < out.settings["systematic_px"][0] < 0.5 * sigma
+    # the point series is corrected with its own function (here the same)
+    np.testing.assert_allclose(out.point_dxy_px[:, 0], out.target_dxy_px, atol=2e-4)
+
+
+def test_no_locking_nothing_removed_and_sigma_kept():
+    rng = np.random.default_rng(2)
+    t = np.arange(600) / 60.0
+    true = np.stack([2.4 * np.sin(2 * np.pi * 0.7 * t), 1.8 * np.sin(2 * np.pi * 1.1 * t + 1.0)], axis=1)
+    meas = true + 0.001 * rng.standard_normal(true.shape)
+    out = correct_pixel_locking(_tracks(meas, 0.001))
+    assert not any(a["applied"] for a in out.settings["pixel_locking"]["axes"])
+    np.testing.assert_array_equal(out.target_dxy_px, meas)
+    np.testing.assert_array_equal(out.target_cov_px2, _tracks(meas, 0.001).target_cov_px2)
+
+
+def test_small_motion_is_not_observable_and_said_so(caplog):
+    t = np.arange(600) / 60.0
+    meas = np.stack([0.15 * np.sin(2 * np.pi * 2 * t), 0.1 * np.sin(2 * np.pi * 3 * t)], axis=1)
+    tr = _tracks(meas, 0.001)
+    with caplog.at_level(logging.WARNING):
+        out = correct_pixel_locking(tr, edge_sigma_px=0.35)
+    assert [a["observable"] for a in out.settings["pixel_locking"]["axes"]] == [False, False]
+    assert np.isnan(out.settings["systematic_px"]).all()
+    assert "sharp" in out.settings["pixel_locking"]["warning"]
+    assert "its edges are sharp (total edge blur 0.35 px)" in caplog.text
+    np.testing.assert_array_equal(out.target_dxy_px, meas)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        correct_pixel_locking(tr, edge_sigma_px=0.8)
+    assert caplog.text == ""  # a blurred target moving a little: nothing to warn about
+
+
+def test_renderer_is_exact_against_a_finer_grid():
+    """The fine grid's only approximation (the optics sampled per cell) moves the board by < 3e-4 px."""
+    scene = BoardScene((64.3, 63.8))
+    for name in ("gauss0.7", "fill25+gauss0.5", "area+discrete0.7"):
+        m = MODELS[name]
+        for off in ((0.0, 0.0), (0.13, 0.31)):
+            I, gx, gy = model_jacobian(scene, m, (128, 128), off, oversample=64)
+            J = np.stack([gx.ravel(), gy.ravel(), I.ravel(), np.ones(I.size)], axis=1)
+            d = clean_frames(scene, m, (128, 128), [off])[0] - I
+            shift = np.linalg.lstsq(J, d.ravel(), rcond=None)[0][:2]
+            assert np.all(np.abs(shift) < 3e-4), (name, off, shift)
+
+
+def test_crlb_of_a_gaussian_edge_model_matches_the_project_renderer():
+    """Two independent renderers of the same board (Gaussian optics, whole pixel) give the same bound."""
+    from optivib.evaluate import crlb_translation
+    from optivib.synth import CheckerboardTarget, Scene, stationary
+
+    scene = BoardScene((64.3, 63.8))
+    b = crlb_px(*model_jacobian(scene, MODELS["gauss0.7"], (128, 128), (0, 0)), 2.0)
+    ref = Scene(image_shape=(128, 128), targets=(CheckerboardTarget(center_xy_px=(64.3, 63.8), squares=(4, 4),
+                                                                     square_px=20.0, dark=40.0, light=210.0,
+                                                                     trajectory=stationary),),
+                n_frames=1, fps_hz=60.0, background=210.0, blur_sigma_px=0.7, noise_sigma=2.0, bit_depth=8)
+    np.testing.assert_allclose(b, crlb_translation(ref, noise_sigma=2.0), rtol=0.01)
+
+
+# -- the reduced family: the checkerboard on image models that defeat a parametric anti-aliasing filter ----
+# (240 frames: the RMS is known to ~1/sqrt(2*240) = 5 %; the goals leave >= 3 such margins on this seed's
+# measured 1.1-1.35 x CRLB and 0.9-1.06 honesty)
+
+@pytest.mark.parametrize("name", ["gauss0.7", "area+discrete0.7", "fill50+gauss0.5", "bayer+gauss0.5"])
+def test_checkerboard_accuracy_across_image_models(name):
+    case = psf_case("checkerboard", MODELS[name], "large", 2.0, n_frames=N)
+    assert case.valid_fraction == 1.0
+    goal = 1.1 if name == "gauss0.7" else RATIO_GOAL  # no loss on today's case: <= 1.1 x CRLB
+    assert np.all(case.ratio <= goal), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
+def test_uncorrected_discrete_kernel_is_biased():
+    """The problem the correction solves is real in this test's scene (so the test above can fail)."""
+    before = psf_case("checkerboard", MODELS["area+discrete0.7"], "large", 2.0, n_frames=N, correct_locking=False)
+    assert np.all(before.ratio > 3.0) and np.all(before.honesty > 2.0)
+
+
+def test_image_model_band_limited_flag():
+    assert MODELS["gauss0.7"].band_limited and MODELS["defocus1.5"].band_limited
+    assert not MODELS["fill50+gauss0.5"].band_limited
+    assert not dataclasses.replace(ImageModel("x"), blur_sigma_xy_px=(0.5, 1.0)).band_limited
