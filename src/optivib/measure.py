@@ -194,7 +194,9 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
 def _target_info(t, target_type, board_size, square_size_mm, references) -> dict:
     d = {"name": t.target, "type": target_type, "ref_xy_px": t.target_ref_xy_px,
          "role": "reference" if t.target in set(references) else "measured",
-         "compensated_by": t.settings.get("compensated_by")}
+         "compensated_by": t.settings.get("compensated_by"),
+         # how the record's pixel locking was measured, what was removed, the systematic sigma it added
+         "pixel_locking": t.settings.get("pixel_locking"), "systematic_px": t.settings.get("systematic_px")}
     if target_type == "checkerboard":
         d.update(board_size=list(board_size), square_size_mm=square_size_mm, square_px=t.square_px)
     elif target_type in ("features", "points"):

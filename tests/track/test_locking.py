@@ -142,3 +142,48 @@ def test_image_model_band_limited_flag():
     assert MODELS["gauss0.7"].band_limited and MODELS["defocus1.5"].band_limited
     assert not MODELS["fill50+gauss0.5"].band_limited
     assert not dataclasses.replace(ImageModel("x"), blur_sigma_xy_px=(0.5, 1.0)).band_limited
+
+
+def test_colour_video_is_tracked_on_its_luma_as_accurately(tmp_path):
+    """A coloured board in a YUV 4:2:0 file (chroma subsampled, luma in limited range) is read as its Y plane
+    and tracked as accurately as the grey recording: RMS within the goal of the image model's bound."""
+    import av
+
+    from optivib.evaluate._psf import MOTIONS, _scene
+    from optivib.io import open_video
+    from optivib.synth._optics import render_model
+    from optivib.track import track_checkerboard
+
+    model = MODELS["gauss0.7"]
+    scene, shape = _scene("checkerboard", 0)
+    off = MOTIONS["large"](N, 60.0)
+    grey = render_model(scene, model, shape, off, noise_sigma=2.0, seed=3).astype(float)
+    # squares blue-grey, plate warm white: each channel an affine function of the grey image
+    rgb = np.clip(np.rint(np.stack([grey, 0.8 * grey + 20, 0.5 * grey + 60], axis=-1)), 0, 255).astype(np.uint8)
+    path = tmp_path / "colour.mp4"
+    with av.open(str(path), "w") as c:
+        st = c.add_stream("libx264", rate=60)
+        st.width, st.height, st.pix_fmt, st.options = shape[1], shape[0], "yuv420p", {"qp": "0"}
+        for k, im in enumerate(rgb):
+            f = av.VideoFrame.from_ndarray(im, format="rgb24").reformat(format="yuv420p")
+            f.pts = k
+            for p in st.encode(f):
+                c.mux(p)
+        for p in st.encode():
+            c.mux(p)
+    with open_video(path) as src:
+        tr = track_checkerboard(src, (3, 3))
+    truth = off - off[0]
+    e = tr.target_dxy_px - truth
+    e -= e.mean(axis=0)
+    # luma = 0.299 R + 0.587 G + 0.114 B scaled to 16-235 is 0.709 x the grey image (+ const): contrast and
+    # noise scale together, and the extra roundings (RGB, then Y: variance ~2/12 in luma levels) add
+    # (2/12) / 0.709^2 to the grey image's noise variance; crlb_px adds the grey frames' own 1/12
+    s_eff = np.sqrt(2.0 ** 2 + (2.0 / 12.0) / 0.709 ** 2)
+    bound = np.sqrt(np.mean([crlb_px(*model_jacobian(scene, model, shape, off[k]), s_eff) ** 2
+                             for k in (0, 80, 160, 239)], axis=0))
+    assert tr.target_valid.all()
+    assert np.all(e.std(axis=0) <= RATIO_GOAL * bound), (e.std(axis=0), bound)
+    sig = np.sqrt(np.stack([tr.target_cov_px2[:, 0, 0], tr.target_cov_px2[:, 1, 1]], axis=1))
+    h = (e / sig).std(axis=0)
+    assert np.all((h >= HONESTY[0]) & (h <= HONESTY[1])), h
