@@ -191,6 +191,10 @@ class TargetConfig(_Section):
         Static reference targets; the others are made relative to them.
     points_xy : tuple of (x, y), px
         ``points``: the points to track, one target each.
+    pixel_locking : bool or None
+        Measure the pixel-locking bias from the record and remove it, its uncertainty into sigma
+        (:func:`optivib.track._locking.correct_pixel_locking`; needs a motion that visits every sub-pixel
+        phase).  Default off.
     """
 
     section = "target"
@@ -201,6 +205,7 @@ class TargetConfig(_Section):
     name: tuple = _opt(_names, "--name", factory=tuple)
     references: tuple = _opt(_names, "--reference", factory=tuple)
     points_xy: tuple = _opt(_tuples(2, "[x, y] in px"), "--at", factory=tuple)
+    pixel_locking: bool | None = _opt(_opt_bool, "--pixel-locking/--no-pixel-locking")
 
     def __post_init__(self):
         super().__post_init__()

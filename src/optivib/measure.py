@@ -128,7 +128,8 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         log.warning("%s: %s video is lossy; the reported sigma covers image noise only, not the "
                     "compression error (typically 0.01-0.03 px at camera quality)", name, video.codec)
     tracker = config.tracker(source_name=name)
-    tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress)[0]
+    tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress,
+                               correct_locking=bool(config.target.pixel_locking))[0]
     stability = None
     if station is not None:
         tracks_list, stability = _apply_station(tracks_list, station, config.station_options())

@@ -118,6 +118,9 @@ _OPTIONS = [
                        "drift-free)."),
     click.option("--group/--no-group", "group", default=None,
                   help="Features/points: group points by their motion [default: for --target features without --roi]."),
+    click.option("--pixel-locking/--no-pixel-locking", "pixel_locking", default=None,
+                  help="Measure the pixel-locking bias from the record (its motion must visit every sub-pixel "
+                       "phase) and remove it, its uncertainty into sigma [default: off]."),
     click.option("--board", metavar="COLSxROWS", help="Checkerboard: inner corners, e.g. 3x3."),
     click.option("--square", "square_mm", type=float, metavar="MM", help="Checkerboard: side of one square, mm."),
     click.option("--roi", "rois", multiple=True, metavar="X,Y,W,H",
@@ -194,7 +197,7 @@ def measure_options(f):
 _MAP = {
     "target_type": [("target", "type")], "at_points": [("target", "points_xy")], "board": [("target", "board")],
     "square_mm": [("target", "square_mm")], "rois": [("target", "roi")], "names": [("target", "name")],
-    "references": [("target", "references")],
+    "references": [("target", "references")], "pixel_locking": [("target", "pixel_locking")],
     "max_points": [("features", "max_points")], "quality_level": [("features", "quality_level")],
     "min_distance_px": [("features", "min_distance_px")], "window_px": [("features", "window_px")],
     "residual_gate": [("features", "residual_gate")], "group": [("features", "group")],
