@@ -10,8 +10,8 @@ import logging
 import numpy as np
 import pytest
 
-from optivib.evaluate._psf import psf_case
-from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, crlb_px, model_jacobian
+from optivib.evaluate._psf import crlb_px, psf_case
+from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, model_jacobian
 from optivib.track import Reason, Tracks
 from optivib.track._locking import correct_pixel_locking
 

@@ -148,6 +148,18 @@ def crlb_translation(scene, target: int = 0, frame: int = 0, noise_sigma: float 
     if quantised:
         top = 2.0 ** scene.bit_depth - 1.0
         use &= (I0 >= 0.0) & (I0 <= top)
+    return crlb_from_jacobian(I0, Ix, Iy, var, use)
+
+
+def crlb_from_jacobian(I0: np.ndarray, Ix: np.ndarray, Iy: np.ndarray, variance: float,
+                       use: np.ndarray | None = None) -> np.ndarray:
+    """Cramér-Rao bound ``(x, y)`` of a translation, gain and offset as nuisance parameters, px.
+
+    ``I0`` is the noise-free image, ``Ix``/``Iy`` its exact derivatives with respect to the
+    translation, ``variance`` the noise variance per pixel (grey levels squared, quantisation
+    included), ``use`` the pixels to count (default all).  See :func:`crlb_translation`, Notes.
+    """
+    use = np.ones(I0.shape, dtype=bool) if use is None else np.asarray(use, dtype=bool)
     J = np.stack([Ix[use], Iy[use], I0[use], np.ones(int(use.sum()))], axis=1)
     out = np.empty(2)
     for a in range(2):
@@ -159,5 +171,5 @@ def crlb_translation(scene, target: int = 0, frame: int = 0, noise_sigma: float 
         if scale == 0.0 or info <= 1e-12 * scale:
             out[a] = np.inf
         else:
-            out[a] = math.sqrt(var / info)
+            out[a] = math.sqrt(variance / info)
     return out

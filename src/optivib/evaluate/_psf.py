@@ -22,10 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io import Frame
-from ..synth._optics import (BoardScene, DiscScene, ImageModel, clean_frames, crlb_px, large_motion,
-                             model_jacobian, render_model, small_motion)
+from ..synth._optics import (BoardScene, DiscScene, ImageModel, clean_frames, large_motion, model_jacobian,
+                             render_model, small_motion)
+from ._crlb import crlb_from_jacobian
 
-__all__ = ["PsfCase", "psf_case", "TRACKERS", "MOTIONS"]
+__all__ = ["PsfCase", "psf_case", "crlb_px", "TRACKERS", "MOTIONS"]
 
 TRACKERS = ("checkerboard", "circle", "points")
 MOTIONS = {"large": large_motion, "small": small_motion}
@@ -56,6 +57,12 @@ class PsfCase:
                 "valid_fraction": self.valid_fraction, "systematic_px": self.systematic_px.tolist()}
 
 
+def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, mask=None) -> np.ndarray:
+    """The bound of an 8-bit frame (:func:`model_jacobian`'s ``I0, gx, gy``): white noise of ``noise_sigma``
+    plus the rounding's variance 1/12, over the pixels of ``mask`` (default all), px."""
+    return crlb_from_jacobian(I0, gx, gy, noise_sigma ** 2 + 1.0 / 12.0, mask)
+
+
 def _scene(tracker: str, seed: int):
     if tracker == "checkerboard":
         return BoardScene((64.37, 63.71)), (128, 128)
@@ -76,8 +83,7 @@ def _track(tracker: str, frames: np.ndarray, correct_locking: bool = True):
         tr = CircleTracker(n_targets=1)
     else:
         tr = FeatureTracker(points_xy=_POINTS_XY, window_px=_WINDOW_PX, group=False)
-    out = run_trackers(video, [tr], correct_locking=correct_locking)[0]
-    return out if isinstance(out, list) else [out]
+    return run_trackers(video, [tr], correct_locking=correct_locking)[0]
 
 
 def _masks(tracker: str, tracks, shape):

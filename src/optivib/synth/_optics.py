@@ -35,7 +35,7 @@ from fractions import Fraction
 import numpy as np
 from scipy import ndimage, signal, special
 
-__all__ = ["ImageModel", "BoardScene", "DiscScene", "IMAGE_MODELS", "render_model", "clean_frames", "model_jacobian", "crlb_px",
+__all__ = ["ImageModel", "BoardScene", "DiscScene", "IMAGE_MODELS", "render_model", "clean_frames", "model_jacobian",
            "large_motion", "small_motion"]
 
 
@@ -214,15 +214,24 @@ def _bayer_luma(img: np.ndarray) -> np.ndarray:
     return 0.299 * r + 0.587 * g + 0.114 * b
 
 
+def _aperture(model: ImageModel, S: int) -> slice:
+    """The cells of a pixel's ``S`` (per axis) that its aperture integrates: the central ``fill_factor``."""
+    n = int(round(model.fill_factor * S))
+    if n < 1 or (S - n) % 2:
+        raise ValueError(f"fill factor {model.fill_factor}: needs a whole, centred number of the {S} cells")
+    return slice((S - n) // 2, (S + n) // 2)
+
+
+def _separable(scene, model: ImageModel) -> bool:
+    """The scene is a sum of separable terms and the optics are separable (no defocus disc)."""
+    return hasattr(scene, "terms") and model.defocus_radius_px == 0
+
+
 def _aperture_1d(v: np.ndarray, model: ImageModel, sigma_px: float, S: int) -> np.ndarray:
     """One axis of steps 2-3 on a separable term: Gaussian optics, then the mean over the aperture's cells."""
     if sigma_px > 0:
         v = ndimage.convolve1d(v, _cell_gaussian(sigma_px * S), mode="nearest")
-    n = int(round(model.fill_factor * S))
-    if n < 1 or (S - n) % 2:
-        raise ValueError(f"fill factor {model.fill_factor}: needs a whole, centred number of the {S} cells")
-    a = (S - n) // 2
-    return v.reshape(-1, S)[:, a:a + n].mean(axis=1)
+    return v.reshape(-1, S)[:, _aperture(model, S)].mean(axis=1)
 
 
 @functools.lru_cache(maxsize=16)
@@ -232,16 +241,14 @@ def _pixel_matrix(n_px: int, model: ImageModel, sigma_px: float, S: int) -> np.n
     eye = np.eye(n_px * S)
     if sigma_px > 0:
         eye = ndimage.convolve1d(eye, _cell_gaussian(sigma_px * S), axis=1, mode="constant")
-    n = int(round(model.fill_factor * S))
-    a = (S - n) // 2
-    M = eye.reshape(n_px * S, n_px, S)[:, :, a:a + n].mean(axis=2).T  # (n_px, n_cells)
+    M = eye.reshape(n_px * S, n_px, S)[:, :, _aperture(model, S)].mean(axis=2).T  # (n_px, n_cells)
     return M / M.sum(axis=1, keepdims=True)
 
 
 def _oversample(scene, model: ImageModel) -> int:
     """Cells per pixel: 32 for separable scenes and optics (cheap), else 16 - at least 4 cells per blur sigma
     and per aperture; the fine grid then moves an edge by < 4e-4 px (measured against 32 cells)."""
-    return 32 if hasattr(scene, "terms") and model.defocus_radius_px == 0 else 16
+    return 32 if _separable(scene, model) else 16
 
 
 def _noise_free(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, S: int | None = None) -> np.ndarray:
@@ -249,7 +256,7 @@ def _noise_free(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, 
     S = S or _oversample(scene, model)
     sx, sy = model.blur_sigma_xy_px
     h, w = shape
-    if hasattr(scene, "terms") and model.defocus_radius_px == 0:
+    if _separable(scene, model):
         const, terms = scene.terms(shape, S, offset_xy_px)
         img = const + sum(c * np.outer(_aperture_1d(vy, model, sy, S), _aperture_1d(vx, model, sx, S))
                           for c, vy, vx in terms)
@@ -266,11 +273,8 @@ def _noise_free(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, 
         k = _disc_kernel(model.defocus_radius_px * S)
         pad = k.shape[0] // 2
         fine = signal.fftconvolve(np.pad(fine, pad, mode="edge"), k, mode="valid")
-        n = int(round(model.fill_factor * S))
-        if n < 1 or (S - n) % 2:
-            raise ValueError(f"fill factor {model.fill_factor}: needs a whole, centred number of the {S} cells")
-        a = (S - n) // 2
-        img = fine.reshape(h, S, w, S)[:, a:a + n, :, a:a + n].mean(axis=(1, 3))
+        ap = _aperture(model, S)
+        img = fine.reshape(h, S, w, S)[:, ap, :, ap].mean(axis=(1, 3))
     if model.discrete_sigma_px > 0:
         img = _sampled_gaussian(img, model.discrete_sigma_px)
     if model.sharpen > 0:
@@ -341,15 +345,6 @@ def model_jacobian(scene, model: ImageModel, shape: tuple[int, int], offset_xy_p
     gx = (f(np.array([step_px, 0.0])) - f(np.array([-step_px, 0.0]))) / (2 * step_px)
     gy = (f(np.array([0.0, step_px])) - f(np.array([0.0, -step_px]))) / (2 * step_px)
     return I0, gx, gy
-
-
-def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, mask=None) -> np.ndarray:
-    """Cramer-Rao bound (x, y) of a translation with gain and offset as nuisance parameters, for white noise
-    of ``noise_sigma`` plus 8-bit rounding (variance 1/12), over the pixels of ``mask`` (default all), px."""
-    m = np.ones(I0.shape, bool) if mask is None else np.asarray(mask, bool)
-    J = np.stack([gx[m], gy[m], I0[m], np.ones(int(m.sum()))], axis=1)
-    F = J.T @ J / (noise_sigma ** 2 + 1.0 / 12.0)
-    return np.sqrt(np.diag(np.linalg.inv(F))[:2])
 
 
 def large_motion(n: int, fps_hz: float = 60.0) -> np.ndarray:
