@@ -321,13 +321,13 @@ def psf_main(args) -> int:
                                      correct_locking=c) for c in (False, True)]
                     results.extend(dict(c.as_dict(), corrected=k == 1) for k, c in enumerate(pair))
                     b, a = pair
+                    if s == 2.0:
+                        a2 = a  # the goals are at noise 2
                     cells.append(f"{np.max(b.ratio):.2f}>{np.max(a.ratio):.2f}")
                     cells.append(f"{_worst(b.honesty):.2f}>{_worst(a.honesty):.2f}")
                 goal = PSF_GOAL["ratio_band_limited"] if model.band_limited else PSF_GOAL["ratio"]
-                a2 = [r for r in results if r["corrected"] and r["noise_sigma"] == 2.0 and r["model"] == model.name
-                      and r["tracker"] == tracker and r["motion"] == motion][0]
-                ok = (max(a2["ratio"]) <= goal and all(TARGET_HONESTY[0] <= h <= TARGET_HONESTY[1]
-                                                       for h in a2["honesty"]))
+                ok = (max(a2.ratio) <= goal and all(TARGET_HONESTY[0] <= h <= TARGET_HONESTY[1]
+                                                    for h in a2.honesty))
                 rows.append([model.name, tracker, motion, *cells, f"{goal:g}", "ok" if ok else "MISS"])
                 print(f"  {model.name} {tracker} {motion}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     elapsed = time.perf_counter() - t_all

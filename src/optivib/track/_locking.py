@@ -43,7 +43,7 @@ import logging
 import numpy as np
 from scipy import sparse, stats
 from scipy.interpolate import BSpline
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu
 
 from ._result import Tracks
 
@@ -62,6 +62,11 @@ _BINS = 10
 def _harmonics(u: np.ndarray, freqs) -> np.ndarray:
     return np.concatenate([np.stack([np.sin(2 * np.pi * f * u), np.cos(2 * np.pi * f * u)], axis=1)
                            for f in freqs], axis=1) if freqs else np.zeros((u.size, 0))
+
+
+def _relative_harmonics(u: np.ndarray, u_ref: float, freqs) -> np.ndarray:
+    """The harmonics at ``u`` minus those at the reference position: the bias relative to the template's."""
+    return _harmonics(u, freqs) - _harmonics(np.array([u_ref]), freqs)
 
 
 def _covered(u: np.ndarray, period: float) -> bool:
@@ -88,18 +93,12 @@ def _solve(B, F, x, w):
                      [sparse.csc_matrix(Fw.T @ Bw), sparse.csc_matrix(Fw.T @ Fw)]], format="csc")
     # a tiny ridge keeps knot intervals without samples (gaps) from making N singular
     N = N + sparse.identity(N.shape[0], format="csc") * (1e-10 * float(N.diagonal().mean()))
-    rhs = np.r_[Bw.T @ xw, Fw.T @ xw]
-    c = spsolve(N, rhs)
+    lu = splu(N)
+    c = lu.solve(np.r_[Bw.T @ xw, Fw.T @ xw])
     r = xw - Bw @ c[:nb] - Fw @ c[nb:]
-    if F.shape[1]:
-        # covariance of the harmonic coefficients: the F block of inv(N) via the Schur complement
-        X = spsolve((Bw.T @ Bw + sparse.identity(nb, format="csc") * (1e-10 * float(N.diagonal().mean()))).tocsc(),
-                    sparse.csc_matrix(Bw.T @ Fw))
-        X = X.toarray() if sparse.issparse(X) else np.asarray(X).reshape(nb, -1)
-        S = Fw.T @ Fw - (Fw.T @ Bw) @ X
-        cov_a = np.linalg.inv(S)
-    else:
-        cov_a = np.zeros((0, 0))
+    # covariance of the harmonic coefficients: their block of inv(N), from the same factorisation
+    m = F.shape[1]
+    cov_a = lu.solve(np.eye(nb + m)[:, nb:])[nb:] if m else np.zeros((0, 0))
     return c[nb:], cov_a, float(r @ r), N.shape[0]
 
 
@@ -195,7 +194,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
         entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
                      p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk))
         if fit.applied:
-            g = _harmonics(u, freqs) - _harmonics(np.array([ref[ax]]), freqs)
+            g = _relative_harmonics(u, ref[ax], freqs)
             D[tv, ax] = x - g @ fit.a
             var = np.einsum("ij,jk,ik->i", g, fit.cov, g)
             # the per-frame sigma comes from the registration residual, which held the template's misfit
@@ -215,7 +214,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
                 xp = PD[pv, j, ax]
                 pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, freqs)
                 if pf is not None and pf.applied:
-                    gp = _harmonics(pref[j, ax] + xp, freqs) - _harmonics(np.array([pref[j, ax]]), freqs)
+                    gp = _relative_harmonics(pref[j, ax] + xp, pref[j, ax], freqs)
                     PD[pv, j, ax] = xp - gp @ pf.a
         else:
             sys_rms.append(0.0)

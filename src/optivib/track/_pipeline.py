@@ -127,14 +127,8 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
             progress(done, total)
     truncated, msg = truncation(video)
     results = [tr.finish(truncated, msg) for tr in trackers]
-    return [_locking_corrected(r) for r in results] if correct_locking else results
-
-
-def _locking_corrected(result):
-    """The record's pixel-locking bias removed from a tracker's result (a Tracks or a list of them)."""
+    if not correct_locking:
+        return results
     from ._locking import correct_pixel_locking
 
-    def one(t):
-        return correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"))
-
-    return [one(t) for t in result] if isinstance(result, list) else one(result)
+    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px")) for t in r] for r in results]
