@@ -193,8 +193,9 @@ class TargetConfig(_Section):
         ``points``: the points to track, one target each.
     pixel_locking : bool or None
         Measure the pixel-locking bias from the record and remove it, its uncertainty into sigma
-        (:func:`optivib.track._locking.correct_pixel_locking`; needs a motion that visits every sub-pixel
-        phase).  Default off.
+        (:func:`optivib.track._locking.correct_pixel_locking`: only where the motion visits every
+        sub-pixel phase and the record resolves it; ``run.json`` says what was done).  Default (None): on
+        in ``optivib track``; ``optivib monitor`` stores frames uncorrected and refuses True.
     """
 
     section = "target"

@@ -129,7 +129,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                     "compression error (typically 0.01-0.03 px at camera quality)", name, video.codec)
     tracker = config.tracker(source_name=name)
     tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress,
-                               correct_locking=bool(config.target.pixel_locking))[0]
+                               correct_locking=config.target.pixel_locking is not False)[0]
     stability = None
     if station is not None:
         tracks_list, stability = _apply_station(tracks_list, station, config.station_options())

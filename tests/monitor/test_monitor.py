@@ -212,7 +212,8 @@ def _one_line(code, err, *needles):
 
 
 @pytest.mark.parametrize("case", ["missing", "scheme", "not_a_store", "newer_schema", "store_parent_is_file",
-                                  "config_typo", "alarm_typo", "grouped_features", "resume_nothing"])
+                                  "config_typo", "alarm_typo", "grouped_features", "pixel_locking",
+                                  "resume_nothing"])
 def test_bad_input_is_one_line_before_anything_starts(case, data, tmp_path, capsys):
     store = tmp_path / "s.sqlite"
     args = ["monitor", str(data["video"]), "--board", "3x3", "--store", str(store)]
@@ -248,6 +249,9 @@ def test_bad_input_is_one_line_before_anything_starts(case, data, tmp_path, caps
     elif case == "grouped_features":
         args = ["monitor", str(data["video"]), "--target", "features", "--store", str(store)]
         needles = ["--roi or --no-group"]
+    elif case == "pixel_locking":
+        args += ["--pixel-locking"]
+        needles = ["--pixel-locking", "whole record", "uncorrected"]
     elif case == "resume_nothing":
         args += ["--resume"]
         needles = ["no run", "to resume"]
@@ -255,7 +259,7 @@ def test_bad_input_is_one_line_before_anything_starts(case, data, tmp_path, caps
     _, err = capsys.readouterr()
     _one_line(code, err, *needles)
     assert "pw" not in err
-    if case in ("missing", "scheme", "config_typo", "alarm_typo", "grouped_features"):
+    if case in ("missing", "scheme", "config_typo", "alarm_typo", "grouped_features", "pixel_locking"):
         assert not store.exists()  # checked before the store is created
 
 

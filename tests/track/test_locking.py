@@ -13,7 +13,7 @@ import pytest
 from optivib.evaluate._psf import crlb_px, psf_case
 from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, model_jacobian
 from optivib.track import Reason, Tracks
-from optivib.track._locking import correct_pixel_locking
+from optivib.track._locking import a_priori_locking_px, correct_pixel_locking
 
 MODELS = {m.name: m for m in IMAGE_MODELS}
 N = 240
@@ -81,15 +81,90 @@ def test_small_motion_is_not_observable_and_said_so(caplog):
     tr = _tracks(meas, 0.001)
     with caplog.at_level(logging.WARNING):
         out = correct_pixel_locking(tr, edge_sigma_px=0.35)
-    assert [a["observable"] for a in out.settings["pixel_locking"]["axes"]] == [False, False]
-    assert np.isnan(out.settings["systematic_px"]).all()
-    assert "sharp" in out.settings["pixel_locking"]["warning"]
-    assert "its edges are sharp (total edge blur 0.35 px)" in caplog.text
-    np.testing.assert_array_equal(out.target_dxy_px, meas)
+    info = out.settings["pixel_locking"]
+    assert [a["observable"] for a in info["axes"]] == [False, False]
+    amp = a_priori_locking_px(0.35)
+    assert amp == pytest.approx(np.exp(-2 * np.pi ** 2 * 0.35 ** 2) / np.pi)
+    assert "estimated bias added to sigma" in info["warning"] and "edge blur 0.35 px" in info["warning"]
+    assert f"up to {amp:.2g} px" in caplog.text
+    np.testing.assert_array_equal(out.target_dxy_px, meas)  # nothing removed
+    # sigma contains the bound of the bias relative to the reference: sqrt(2) A |sin(pi d)|
+    extra = out.target_cov_px2[:, 0, 0] - tr.target_cov_px2[:, 0, 0]
+    np.testing.assert_allclose(extra, 2 * amp ** 2 * np.sin(np.pi * np.abs(meas[:, 0])) ** 2, rtol=1e-9, atol=1e-18)
+    assert out.settings["systematic_px"][0] == pytest.approx(np.sqrt(extra.mean()))
     caplog.clear()
     with caplog.at_level(logging.WARNING):
-        correct_pixel_locking(tr, edge_sigma_px=0.8)
+        out = correct_pixel_locking(tr, edge_sigma_px=0.8)
     assert caplog.text == ""  # a blurred target moving a little: nothing to warn about
+    assert np.isnan(out.settings["systematic_px"]).all()
+    np.testing.assert_array_equal(out.target_cov_px2, tr.target_cov_px2)
+
+
+def test_motion_the_time_spline_cannot_follow_is_left_alone():
+    """A vibration of 16 frames per cycle spanning ~1.6 px: the harmonics of position would take up the
+    spline's misfit of the motion itself (a 15 % 'correction' of the amplitude); nothing is removed."""
+    rng = np.random.default_rng(4)
+    t = np.arange(400) / 50.0
+    true = np.stack([0.8 * np.sin(2 * np.pi * 3.1 * t), 1.9 * np.sin(2 * np.pi * 4.3 * t + 0.4)], axis=1)
+    meas = true + (_bias(50.3 + true) - _bias(50.3)) + 0.001 * rng.standard_normal(true.shape)
+    out = correct_pixel_locking(_tracks(meas, 0.001, (50.3, 40.7)))
+    axes = out.settings["pixel_locking"]["axes"]
+    assert not any(a.get("applied") for a in axes)
+    assert all("not resolved" in a.get("not_applied", "") or "densest" in a.get("not_applied", "")
+               or not a["observable"] for a in axes), axes
+    np.testing.assert_array_equal(out.target_dxy_px, meas)
+
+
+def test_locked_histogram_bounds_the_bias_and_sigma_contains_it():
+    """Strong locking (the measurement pulled halfway to the nearest integer) over a motion of many
+    pixels: the phase histogram shows it; sigma then covers the error (std(error/sigma) <= 1.25)."""
+    rng = np.random.default_rng(5)
+    t = np.arange(600) / 60.0
+    true = np.stack([3.0 * np.sin(2 * np.pi * 0.3 * t) + 0.4 * t, 2.5 * np.sin(2 * np.pi * 0.4 * t)], axis=1)
+    ref = np.array([50.0, 40.0])
+    u = ref + true
+    locked = u - 0.15 * np.sin(2 * np.pi * u) / np.pi * 2  # pulled toward integers, up to 0.1 px
+    meas = locked - ref + 0.001 * rng.standard_normal(true.shape)
+    out = correct_pixel_locking(_tracks(meas, 0.001, tuple(ref)))
+    e = meas - true
+    e -= e.mean(axis=0)
+    sig = np.sqrt(np.stack([out.target_cov_px2[:, 0, 0], out.target_cov_px2[:, 1, 1]], axis=1))
+    for ax in range(2):
+        a = out.settings["pixel_locking"]["axes"][ax]
+        if a.get("applied"):  # measured and removed instead: fine as well, then the error must be gone
+            continue
+        assert a["bound_from"] == "phase histogram" and a["bound_amplitude_px"] > 0.05
+        assert (e[:, ax] / sig[:, ax]).std() <= HONESTY[1]
+
+
+def test_sharp_edge_on_the_pixel_grid_is_reported_with_its_bias_in_sigma(caplog):
+    """The issue's bad input: an unblurred board with its edges on the pixel grid.  Moving by 0.15 px the
+    bias cannot be measured: a warning with the estimated bias, and sigma containing it.  Moving by
+    several pixels the record measures it: removed, sigma honest.  (Its RMS stays ~1.9 x this sharp image's
+    bound, which the tracker's anti-aliasing filter gives up: at that it is locking-free.)"""
+    from optivib.evaluate._psf import MOTIONS, _track
+    from optivib.synth._optics import render_model
+
+    scene, model = BoardScene((64.0, 64.0)), ImageModel("area")
+    for motion in ("small", "large"):
+        off = MOTIONS[motion](N, 60.0)
+        frames = render_model(scene, model, (128, 128), off, noise_sigma=2.0, seed=0)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            tr = _track("checkerboard", frames, True)[0]
+        e = tr.target_dxy_px - (off - off[0])
+        e -= e.mean(axis=0)
+        sig = np.sqrt(np.stack([tr.target_cov_px2[:, 0, 0], tr.target_cov_px2[:, 1, 1]], axis=1))
+        h = (e / sig).std(axis=0)
+        if motion == "small":
+            assert "edge blur 0.29 px" in tr.settings["pixel_locking"]["warning"] and "up to" in caplog.text
+            assert np.all(h <= HONESTY[1]), h  # a bound: sigma contains the bias (measured 0.28 / 0.51)
+        else:
+            assert all(a["applied"] for a in tr.settings["pixel_locking"]["axes"])
+            assert np.all((h >= HONESTY[0]) & (h <= HONESTY[1])), h
+            raw = _track("checkerboard", frames, False)[0].target_dxy_px - (off - off[0])
+            # the locking was most of the error: measured 3.3 -> 1.3 mpx
+            assert np.all(e.std(axis=0) < 0.5 * raw.std(axis=0)), (e.std(axis=0), raw.std(axis=0))
 
 
 def test_renderer_is_exact_against_a_finer_grid():

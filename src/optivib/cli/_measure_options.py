@@ -120,7 +120,7 @@ _OPTIONS = [
                   help="Features/points: group points by their motion [default: for --target features without --roi]."),
     click.option("--pixel-locking/--no-pixel-locking", "pixel_locking", default=None,
                   help="Measure the pixel-locking bias from the record (its motion must visit every sub-pixel "
-                       "phase) and remove it, its uncertainty into sigma [default: off]."),
+                       "phase) and remove it, its uncertainty into sigma [default: on for track; monitor: off]."),
     click.option("--board", metavar="COLSxROWS", help="Checkerboard: inner corners, e.g. 3x3."),
     click.option("--square", "square_mm", type=float, metavar="MM", help="Checkerboard: side of one square, mm."),
     click.option("--roi", "rois", multiple=True, metavar="X,Y,W,H",

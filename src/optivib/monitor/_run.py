@@ -145,6 +145,9 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
     if config.target.type == "features" and (config.features.group is not False and not config.target.roi):
         raise OptivibError("--target features: grouping by motion needs the whole record; optivib monitor needs "
                            "--roi or --no-group")
+    if config.target.pixel_locking:
+        raise OptivibError("--pixel-locking: the pixel-locking bias is measured from the whole record (optivib "
+                           "track); optivib monitor commits each frame as it comes and stores it uncorrected")
     from ..measure import Scaling
 
     scaling = Scaling(config)

@@ -15,7 +15,7 @@ visits every phase, and whose true motion is smooth on the scale of a few frames
 
     x_k = s(t_k) + sum_j a_j sin(2 pi f_j u_k) + b_j cos(2 pi f_j u_k) + noise,
 
-with ``s`` a cubic B-spline in time (knots every ``dk`` frames, chosen by AIC from 4 to 48) and the
+with ``s`` a cubic B-spline in time (knots every ``dk`` frames, chosen with the harmonics by AICc, 2 to 48) and the
 harmonics ``f_j`` = 1, 2, 3 cycles/px (period 1) and 0.5, 1.5 (period 2), fitted by weighted least
 squares (weights ``1/sigma^2``) per axis on the whole target.  The bias is removed when it is
 significant (F test, p < 1e-3) and every phase bin (0.1 period) holds samples.  The samples' sigma
@@ -47,16 +47,22 @@ from scipy.sparse.linalg import splu
 
 from ._result import Tracks
 
-__all__ = ["correct_pixel_locking", "LOCKING_FREQS_PER_PX"]
+__all__ = ["correct_pixel_locking", "a_priori_locking_px", "LOCKING_FREQS_PER_PX"]
 
 log = logging.getLogger(__name__)
 
-#: harmonics of the phase function, cycles/px: period 1 (1, 2, 3) and period 2 (0.5, 1.5)
-LOCKING_FREQS_PER_PX = (1.0, 2.0, 3.0, 0.5, 1.5)
-_KNOT_FRAMES = (4, 6, 8, 12, 16, 24, 32, 48)
+#: harmonics of the phase function, cycles/px, by order (chosen by AIC): period 1 (1..3 or 1..6) and
+#: period 2 (0.5, 1.5, or up to 2.5); sharp optics and small fill factors need the higher ones
+LOCKING_FREQS_PER_PX = ((1.0, 2.0, 3.0, 0.5, 1.5), (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.5, 1.5, 2.5))
+_KNOT_FRAMES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
 _MIN_SAMPLES = 60
 _P_SIGNIFICANT = 1e-3
 _BINS = 10
+_LAGS = 10
+_P_COLOURED = 1e-3
+_MAX_AUTOCORR = 0.5
+_MAX_LOCKING_PX = 0.1  # no estimator's pixel locking comes near this (a sharp point's centroid: ~0.1 px)
+_MIN_PERIODS = 1.5  # harmonics of a period only when the motion spans 1.5 periods (else: a smooth function of time)
 
 
 def _harmonics(u: np.ndarray, freqs) -> np.ndarray:
@@ -70,7 +76,9 @@ def _relative_harmonics(u: np.ndarray, u_ref: float, freqs) -> np.ndarray:
 
 
 def _covered(u: np.ndarray, period: float) -> bool:
-    """Every 1/10 of the period holds at least 2 % of the samples (and 3)."""
+    """The motion spans 1.5 periods and every 1/10 of the period holds at least 2 % of the samples (and 3)."""
+    if np.ptp(u) < _MIN_PERIODS * period:
+        return False
     h = np.bincount(np.floor((u / period % 1.0) * _BINS).astype(int) % _BINS, minlength=_BINS)
     return bool(h.min() >= max(3, 0.02 * u.size))
 
@@ -84,7 +92,7 @@ def _spline_basis(k: np.ndarray, dk: int):
 
 
 def _solve(B, F, x, w):
-    """Weighted LS of ``x ~ B c + F a``: (a, cov_a (unscaled), chi2, n_params)."""
+    """Weighted LS of ``x ~ B c + F a``: (a, cov_a (unscaled), weighted residual, n_params)."""
     nb = B.shape[1]
     Bw = sparse.diags(w) @ B
     Fw = F * w[:, None]
@@ -99,7 +107,7 @@ def _solve(B, F, x, w):
     # covariance of the harmonic coefficients: their block of inv(N), from the same factorisation
     m = F.shape[1]
     cov_a = lu.solve(np.eye(nb + m)[:, nb:])[nb:] if m else np.zeros((0, 0))
-    return c[nb:], cov_a, float(r @ r), N.shape[0]
+    return c[nb:], cov_a, r, N.shape[0]
 
 
 @dataclasses.dataclass
@@ -111,6 +119,42 @@ class _AxisFit:
     p_value: float
     amplitude_px: float
     scale: float  # chi2 / dof of the fit: the scatter about the fitted model relative to the reported variance
+    whiteness_p: float  # Ljung-Box p-value of the weighted residual (small: the model did not follow the motion)
+    max_autocorr: float  # the largest |autocorrelation| of the weighted residual at lags 1.._LAGS
+    finer_change_px: float  # RMS change of the phase function when the spline's knots are twice as dense
+    reason: str  # why it was not applied ("" when applied)
+
+
+_PHASES = np.linspace(0.0, 2.0, 201)
+_NOT_SIGNIFICANT = "no significant pixel locking"
+_SHARP_EDGE_PX = 0.5
+
+
+def _histogram_locking_px(u: np.ndarray) -> float | None:
+    """The locking amplitude the measured sub-pixel phases show (PIV's "peak locking" histogram), px.
+
+    A motion spanning several pixels visits every phase about equally; a measurement biased by
+    ``e(u)`` moves the phases to ``u + e(u)``, so the largest distance between their distribution and
+    the uniform one (Kolmogorov-Smirnov) is about ``max |e - mean e|`` in pixels.  None when the span is
+    under 3 px or the histogram is not significantly non-uniform (p >= 1e-3).
+    """
+    if u.size < _MIN_SAMPLES or np.ptp(u) < 3.0:
+        return None
+    res = stats.kstest(u % 1.0, "uniform")
+    return float(res.statistic) if res.pvalue < _P_SIGNIFICANT else None
+
+
+def a_priori_locking_px(edge_sigma_px: float) -> float:
+    """An a-priori estimate of the pixel-locking amplitude of a target whose measured total edge blur
+    (optics and pixel, as a Gaussian sigma) is ``edge_sigma_px``: the first alias of a Gaussian edge
+    profile sampled at 1 px, ``exp(-2 pi^2 sigma^2) / pi``.
+
+    Used only where the record cannot measure the bias.  It assumes the blur *is* Gaussian; against
+    the image-model family (:mod:`optivib.synth._optics`) it exceeds the measured amplitude of the
+    sharp Gaussian, fill-factor and sharpened models by 1.6-3x, but it says nothing of processing
+    after sampling (a discrete kernel, demosaicing), whose edges look blurred while their bias is large.
+    """
+    return float(np.exp(-2.0 * np.pi ** 2 * edge_sigma_px ** 2) / np.pi)
 
 
 def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
@@ -118,31 +162,77 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
     w = 1.0 / s
     B = _spline_basis(k, dk)
     F = _harmonics(u, freqs)
-    a, cov, chi1, m1 = _solve(B, F, x, w)
-    _, _, chi0, m0 = _solve(B, np.zeros((x.size, 0)), x, w)
+    a, cov, r1, m1 = _solve(B, F, x, w)
+    _, _, r0, m0 = _solve(B, np.zeros((x.size, 0)), x, w)
+    chi1, chi0 = float(r1 @ r1), float(r0 @ r0)
     dof = x.size - m1
     if dof <= 10 or chi1 <= 0:
         return None
     scale = chi1 / dof  # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter
     fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / scale
     p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
-    g = _harmonics(np.linspace(0.0, 2.0, 201), freqs) @ a
-    return _AxisFit(tuple(freqs), a, cov * scale, p < _P_SIGNIFICANT, p, float(0.5 * np.ptp(g)), float(scale))
+    H = _harmonics(_PHASES, freqs)
+    g = H @ a
+    white_p, rho = _whiteness(r1)
+    # The phase function must not depend on how closely the spline may follow the motion: refitted with
+    # the next denser knots, it changes by no more than its own uncertainty there (plus 20 %).  When the
+    # spline cannot follow the motion, the harmonics take up the misfit instead, and this fails.
+    finer = [d for d in _KNOT_FRAMES if d < dk]
+    change, reason = float("nan"), ""
+    if p >= _P_SIGNIFICANT:
+        reason = _NOT_SIGNIFICANT
+    elif not finer:
+        reason = "the motion is too fast for the time spline (it needs the densest knots)"
+    else:
+        af, covf, rf, mf = _solve(_spline_basis(k, finer[-1]), F, x, w)
+        sf = float(rf @ rf) / max(x.size - mf, 1)
+        change = float(np.sqrt(np.mean((H @ (af - a)) ** 2)))
+        tol = 0.2 * float(np.sqrt(np.mean(g ** 2))) + 3.0 * float(np.sqrt(np.mean(
+            np.einsum("ij,jk,ik->i", H, covf * sf, H))))
+        if change > tol:
+            reason = (f"the phase function changes by {change:.2g} px when the time spline follows the motion "
+                      f"more closely: the motion is not resolved")
+        elif white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
+            reason = f"the residual is not white (autocorrelation {rho:.2f}): the motion is not resolved"
+        elif 0.5 * np.ptp(g) > _MAX_LOCKING_PX:
+            reason = f"fitted amplitude {0.5 * np.ptp(g):.2g} px is beyond pixel locking (> {_MAX_LOCKING_PX} px)"
+    return _AxisFit(tuple(freqs), a, cov * scale, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
+                    rho, change, reason)
 
 
-def _choose_knots(k, x, s, x_ref, freqs) -> int:
+def _whiteness(r: np.ndarray) -> tuple[float, float]:
+    """Ljung-Box test of ``r`` (in time order) at lags 1..10: (p-value, the largest |autocorrelation|)."""
+    n = r.size
+    r = r - r.mean()
+    lags = np.arange(1, min(_LAGS, n // 5) + 1)
+    rho = np.array([r[:-j] @ r[j:] for j in lags]) / max(float(r @ r), 1e-300)
+    q = n * (n + 2) * np.sum(rho ** 2 / (n - lags))
+    return float(stats.chi2.sf(q, lags.size)), float(np.max(np.abs(rho)))
+
+
+def _choose_model(k, x, s, x_ref) -> tuple[int, tuple]:
+    """Knot spacing (frames) and harmonics (cycles/px) of the lowest AIC; harmonics only where every
+    phase bin of their period holds samples (none at all: ``(0, ())``)."""
+    u = x_ref + x
     best = None
     w = 1.0 / s
-    F = _harmonics(x_ref + x, freqs)
-    for dk in _KNOT_FRAMES:
-        if (k.max() - k.min()) / dk < 3:
-            break
-        B = _spline_basis(k, dk)
-        _, _, chi, m = _solve(B, F, x, w)
-        aic = x.size * np.log(max(chi, 1e-300) / x.size) + 2 * m
-        if best is None or aic < best[0]:
-            best = (aic, dk)
-    return best[1] if best else _KNOT_FRAMES[-1]
+    for order in LOCKING_FREQS_PER_PX:
+        freqs = tuple(f for f in order if _covered(u, 1.0 if f >= 1 else 2.0))
+        if not freqs:
+            continue
+        F = _harmonics(u, freqs)
+        for dk in _KNOT_FRAMES:
+            if (k.max() - k.min()) / dk < 3:
+                break
+            _, _, r, m = _solve(_spline_basis(k, dk), F, x, w)
+            n = x.size
+            if n - m - 1 <= 0:
+                continue
+            # AICc: the small-sample correction matters, the finest spline has ~n/2 coefficients
+            aic = n * np.log(max(float(r @ r), 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
+            if best is None or aic < best[0]:
+                best = (aic, dk, freqs)
+    return (best[1], best[2]) if best else (0, ())
 
 
 def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
@@ -162,7 +252,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
     k = np.asarray(tracks.frame, float)
     tv = np.asarray(tracks.target_valid, bool) & np.all(np.isfinite(tracks.target_dxy_px), axis=1)
     info = {"method": "record self-calibration (periodic in position, smooth in time)",
-            "freqs_per_px": list(LOCKING_FREQS_PER_PX)}
+            "harmonic_orders_per_px": [list(o) for o in LOCKING_FREQS_PER_PX]}
     if tv.sum() < _MIN_SAMPLES:
         info.update(observable=[False, False], reason=f"fewer than {_MIN_SAMPLES} valid samples")
         return dataclasses.replace(tracks, settings={**tracks.settings, "pixel_locking": info,
@@ -178,13 +268,12 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
         x = D[tv, ax]
         s = np.maximum(_axis_sigma(C[tv], ax), 1e-12)
         u = ref[ax] + x
-        freqs = tuple(f for f in LOCKING_FREQS_PER_PX if _covered(u, 1.0 if f >= 1 else 2.0))
+        dk, freqs = _choose_model(k[tv], x, s, ref[ax])
         entry = {"observable": bool(freqs), "span_px": float(np.ptp(x))}
         if not freqs:
             axes.append(entry)
             sys_rms.append(float("nan"))
             continue
-        dk = _choose_knots(k[tv], x, s, ref[ax], freqs)
         fit = _fit_axis(k[tv], x, s, ref[ax], dk, freqs)
         if fit is None:
             entry.update(observable=False)
@@ -192,7 +281,11 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
             sys_rms.append(float("nan"))
             continue
         entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
-                     p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk))
+                     p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), freqs_per_px=list(freqs),
+                     residual_whiteness_p=fit.whiteness_p, residual_max_autocorr=fit.max_autocorr,
+                     finer_knots_change_px=fit.finer_change_px)
+        if fit.reason:
+            entry["not_applied"] = fit.reason
         if fit.applied:
             g = _relative_harmonics(u, ref[ax], freqs)
             D[tv, ax] = x - g @ fit.a
@@ -220,18 +313,35 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
             sys_rms.append(0.0)
         axes.append(entry)
     info["axes"] = axes
-    if not all(a["observable"] for a in axes):
-        sharp = edge_sigma_px is not None and np.isfinite(edge_sigma_px) and edge_sigma_px < 0.5
+    # axes whose bias the record could not measure (not merely found insignificant): bounded instead
+    unmeasured = [ax for ax, e in enumerate(axes) if not e.get("applied") and e.get("not_applied") != _NOT_SIGNIFICANT]
+    sharp = edge_sigma_px is not None and np.isfinite(edge_sigma_px) and edge_sigma_px < _SHARP_EDGE_PX
+    said = []
+    for ax in unmeasured:
+        x = D[tv, ax]
+        amp, how, slack = _histogram_locking_px(ref[ax] + x), "phase histogram", 2.0
+        if amp is None and sharp:
+            amp, how, slack = a_priori_locking_px(edge_sigma_px), f"edge blur {edge_sigma_px:.2f} px", 0.0
+        if amp is None:
+            continue
+        # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a true
+        # displacement d under half a pixel, its largest value sqrt(2) A beyond; where the histogram shows
+        # the locking, the true |d| is taken as the measured one plus 2 A (the measured one is locked)
+        var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(x) + slack * amp, 0.5)) ** 2
+        C[tv, ax, ax] += var
+        sys_rms[ax] = float(np.sqrt(var.mean()))
+        axes[ax].update(bound_amplitude_px=amp, bound_from=how)
+        said.append(f"{'xy'[ax]}: up to {amp:.2g} px ({how})")
+    if said:
         span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-        if sharp:
-            info["warning"] = (f"edges sharp (total edge blur {edge_sigma_px:.2f} px) and pixel locking not "
-                               f"measurable from this record: its bias may exceed sigma")
-            log.warning("%s: its edges are sharp (total edge blur %.2f px) and it moves only %s px along x/y: "
-                        "pixel locking, which a record visiting every sub-pixel phase measures and removes, is "
-                        "not measurable here, and its bias may exceed the reported sigma", tracks.target,
-                        edge_sigma_px, span)
-        else:
-            log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every "
-                     "sub-pixel phase must be visited): not removed", tracks.target, span)
+        info["warning"] = ("pixel locking not measurable from this record, its estimated bias added to sigma: "
+                           + "; ".join(said))
+        log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
+                    "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
+                    "sigma - %s", tracks.target, span, "; ".join(said))
+    elif unmeasured:
+        log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every sub-pixel "
+                 "phase must be visited, slowly enough to follow): not removed", tracks.target,
+                 "/".join(f"{a['span_px']:.2g}" for a in axes))
     return dataclasses.replace(tracks, target_dxy_px=D, target_cov_px2=C, point_dxy_px=PD,
                                settings={**tracks.settings, "pixel_locking": info, "systematic_px": sys_rms})

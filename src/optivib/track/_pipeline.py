@@ -74,7 +74,7 @@ class FrameTracker(abc.ABC):
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
                  progress: Callable[[int, int | None], None] | None = None,
-                 correct_locking: bool = False) -> list[list[Tracks]]:
+                 correct_locking: bool = True) -> list[list[Tracks]]:
     """Run ``trackers`` over one pass of ``video``; each tracker's :meth:`~FrameTracker.finish`, in order.
 
     Parameters
@@ -86,10 +86,11 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         Name of the input used in error messages.
     progress : callable, optional
         ``progress(frames_done, frames_total_or_None)``.
-    correct_locking : bool, default False
+    correct_locking : bool, default True
         Remove the record's pixel-locking bias from every result
         (:func:`optivib.track._locking.correct_pixel_locking`); ``settings["pixel_locking"]`` says
-        whether it could be measured and what was removed.
+        whether it could be measured and what was removed (nothing, unless the motion visits every
+        sub-pixel phase, the time spline follows it, and the bias is significant).
 
     Raises
     ------
