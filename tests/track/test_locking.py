@@ -115,28 +115,6 @@ def test_motion_the_time_spline_cannot_follow_is_left_alone():
     np.testing.assert_array_equal(out.target_dxy_px, meas)
 
 
-def test_locked_histogram_bounds_the_bias_and_sigma_contains_it():
-    """Strong locking (the measurement pulled halfway to the nearest integer) over a motion of many
-    pixels: the phase histogram shows it; sigma then covers the error (std(error/sigma) <= 1.25)."""
-    rng = np.random.default_rng(5)
-    t = np.arange(600) / 60.0
-    true = np.stack([3.0 * np.sin(2 * np.pi * 0.3 * t) + 0.4 * t, 2.5 * np.sin(2 * np.pi * 0.4 * t)], axis=1)
-    ref = np.array([50.0, 40.0])
-    u = ref + true
-    locked = u - 0.15 * np.sin(2 * np.pi * u) / np.pi * 2  # pulled toward integers, up to 0.1 px
-    meas = locked - ref + 0.001 * rng.standard_normal(true.shape)
-    out = correct_pixel_locking(_tracks(meas, 0.001, tuple(ref)))
-    e = meas - true
-    e -= e.mean(axis=0)
-    sig = np.sqrt(np.stack([out.target_cov_px2[:, 0, 0], out.target_cov_px2[:, 1, 1]], axis=1))
-    for ax in range(2):
-        a = out.settings["pixel_locking"]["axes"][ax]
-        if a.get("applied"):  # measured and removed instead: fine as well, then the error must be gone
-            continue
-        assert a["bound_from"] == "phase histogram" and a["bound_amplitude_px"] > 0.05
-        assert (e[:, ax] / sig[:, ax]).std() <= HONESTY[1]
-
-
 def test_sharp_edge_on_the_pixel_grid_is_reported_with_its_bias_in_sigma(caplog):
     """The issue's bad input: an unblurred board with its edges on the pixel grid.  Moving by 0.15 px the
     bias cannot be measured: a warning with the estimated bias, and sigma containing it.  Moving by

@@ -130,20 +130,6 @@ _NOT_SIGNIFICANT = "no significant pixel locking"
 _SHARP_EDGE_PX = 0.5
 
 
-def _histogram_locking_px(u: np.ndarray) -> float | None:
-    """The locking amplitude the measured sub-pixel phases show (PIV's "peak locking" histogram), px.
-
-    A motion spanning several pixels visits every phase about equally; a measurement biased by
-    ``e(u)`` moves the phases to ``u + e(u)``, so the largest distance between their distribution and
-    the uniform one (Kolmogorov-Smirnov) is about ``max |e - mean e|`` in pixels.  None when the span is
-    under 3 px or the histogram is not significantly non-uniform (p >= 1e-3).
-    """
-    if u.size < _MIN_SAMPLES or np.ptp(u) < 3.0:
-        return None
-    res = stats.kstest(u % 1.0, "uniform")
-    return float(res.statistic) if res.pvalue < _P_SIGNIFICANT else None
-
-
 def a_priori_locking_px(edge_sigma_px: float) -> float:
     """An a-priori estimate of the pixel-locking amplitude of a target whose measured total edge blur
     (optics and pixel, as a Gaussian sigma) is ``edge_sigma_px``: the first alias of a Gaussian edge
@@ -198,6 +184,42 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
             reason = f"fitted amplitude {0.5 * np.ptp(g):.2g} px is beyond pixel locking (> {_MAX_LOCKING_PX} px)"
     return _AxisFit(tuple(freqs), a, cov * scale, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
                     rho, change, reason)
+
+
+def _record_scatter(k, x, s) -> float | None:
+    """The variance factor the record's scatter about a smooth fit of the motion shows, when significantly
+    above 1 (chi-square test, p < 1e-3) and the motion is resolved (AICc's knots not the densest, the
+    residual not a smooth misfit); else None.  What a lossy codec adds to each frame (not periodic in
+    position, so no correction can remove it) appears here and nowhere in the per-frame sigma."""
+    best = None
+    w = 1.0 / s
+    n = x.size
+    if n < _MIN_SAMPLES:
+        return None
+    for dk in _KNOT_FRAMES:
+        if (k.max() - k.min()) / dk < 3:
+            break
+        _, _, r, m = _solve(_spline_basis(k, dk), np.zeros((n, 0)), x, w)
+        if n - m - 1 <= 0:
+            continue
+        chi = float(r @ r)
+        aic = n * np.log(max(chi, 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
+        if best is None or aic < best[0]:
+            best = (aic, dk, chi, n - m, r)
+    if best is None or best[1] == _KNOT_FRAMES[0]:
+        return None
+    _, _, chi, dof, r = best
+    white_p, rho = _whiteness(r)
+    if white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
+        return None
+    return chi / dof if stats.chi2.sf(chi, dof) < _P_SIGNIFICANT else None
+
+
+def _scale_axis(C, tv, ax, f: float, entry: dict, how: str) -> None:
+    """Scale axis ``ax`` of the covariances ``C[tv]`` by the variance factor ``f``, recorded in ``entry``."""
+    C[tv, ax, :] *= np.sqrt(f)
+    C[tv, :, ax] *= np.sqrt(f)
+    entry.update(sigma_scale=float(np.sqrt(f)), sigma_scale_from=how)
 
 
 def _whiteness(r: np.ndarray) -> tuple[float, float]:
@@ -270,34 +292,25 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
         u = ref[ax] + x
         dk, freqs = _choose_model(k[tv], x, s, ref[ax])
         entry = {"observable": bool(freqs), "span_px": float(np.ptp(x))}
-        if not freqs:
-            axes.append(entry)
-            sys_rms.append(float("nan"))
-            continue
-        fit = _fit_axis(k[tv], x, s, ref[ax], dk, freqs)
-        if fit is None:
+        fit = _fit_axis(k[tv], x, s, ref[ax], dk, freqs) if freqs else None
+        if freqs and fit is None:
             entry.update(observable=False)
-            axes.append(entry)
-            sys_rms.append(float("nan"))
-            continue
-        entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
-                     p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), freqs_per_px=list(freqs),
-                     residual_whiteness_p=fit.whiteness_p, residual_max_autocorr=fit.max_autocorr,
-                     finer_knots_change_px=fit.finer_change_px)
-        if fit.reason:
-            entry["not_applied"] = fit.reason
-        if fit.applied:
+        if fit is not None:
+            entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
+                         p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), freqs_per_px=list(freqs),
+                         residual_whiteness_p=fit.whiteness_p, residual_max_autocorr=fit.max_autocorr,
+                         finer_knots_change_px=fit.finer_change_px)
+            if fit.reason:
+                entry["not_applied"] = fit.reason
+        if fit is not None and fit.applied:
             g = _relative_harmonics(u, ref[ax], freqs)
             D[tv, ax] = x - g @ fit.a
             var = np.einsum("ij,jk,ik->i", g, fit.cov, g)
             # the per-frame sigma comes from the registration residual, which held the template's misfit
             # at other phases - the part just removed: the record's scatter about the fit says how much
-            # of the variance remains (clipped: a poor fit of the motion must not make sigma 10x larger)
-            f = float(np.clip(fit.scale, 0.25, 4.0))
-            C[tv, ax, :] *= np.sqrt(f)
-            C[tv, :, ax] *= np.sqrt(f)
+            # of the variance remains
+            _scale_axis(C, tv, ax, float(np.clip(fit.scale, 0.25, 100.0)), entry, "scatter about the fit")
             C[tv, ax, ax] += var
-            entry["sigma_scale"] = float(np.sqrt(f))
             sys_rms.append(float(np.sqrt(var.mean())))
             # each point: its own phase function on the same spline spacing
             for j in range(PD.shape[1]):
@@ -310,7 +323,11 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
                     gp = _relative_harmonics(pref[j, ax] + xp, pref[j, ax], freqs)
                     PD[pv, j, ax] = xp - gp @ pf.a
         else:
-            sys_rms.append(0.0)
+            sys_rms.append(0.0 if fit is not None and fit.reason == _NOT_SIGNIFICANT else float("nan"))
+            # nothing removed; sigma still checked against the record's scatter about a smooth motion
+            scale = _record_scatter(k[tv], x, s)
+            if scale is not None:
+                _scale_axis(C, tv, ax, scale, entry, "scatter about a smooth fit of the motion")
         axes.append(entry)
     info["axes"] = axes
     # axes whose bias the record could not measure (not merely found insignificant): bounded instead
@@ -319,15 +336,12 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
     said = []
     for ax in unmeasured:
         x = D[tv, ax]
-        amp, how, slack = _histogram_locking_px(ref[ax] + x), "phase histogram", 2.0
-        if amp is None and sharp:
-            amp, how, slack = a_priori_locking_px(edge_sigma_px), f"edge blur {edge_sigma_px:.2f} px", 0.0
-        if amp is None:
+        if not sharp:
             continue
-        # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a true
-        # displacement d under half a pixel, its largest value sqrt(2) A beyond; where the histogram shows
-        # the locking, the true |d| is taken as the measured one plus 2 A (the measured one is locked)
-        var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(x) + slack * amp, 0.5)) ** 2
+        amp, how = a_priori_locking_px(edge_sigma_px), f"edge blur {edge_sigma_px:.2f} px"
+        # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
+        # displacement d under half a pixel, its largest value sqrt(2) A beyond
+        var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(x), 0.5)) ** 2
         C[tv, ax, ax] += var
         sys_rms[ax] = float(np.sqrt(var.mean()))
         axes[ax].update(bound_amplitude_px=amp, bound_from=how)
