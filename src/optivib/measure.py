@@ -125,8 +125,9 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                            f"images, video is {video.image_shape[1]}x{video.image_shape[0]}")
     lossy = is_lossy(getattr(video, "codec", ""), getattr(video, "codec_profile", ""))
     if lossy:
-        log.warning("%s: %s video is lossy; the reported sigma covers image noise only, not the "
-                    "compression error (typically 0.01-0.03 px at camera quality)", name, video.codec)
+        log.warning("%s: %s video is lossy; the per-frame sigma covers image noise only, and the compression "
+                    "error (typically 0.01-0.03 px at camera quality) enters it only where the record's scatter "
+                    "about a smooth motion shows it (run.json: targets[].pixel_locking)", name, video.codec)
     tracker = config.tracker(source_name=name)
     tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress,
                                correct_locking=config.target.pixel_locking is not False)[0]

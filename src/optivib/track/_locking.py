@@ -15,18 +15,34 @@ visits every phase, and whose true motion is smooth on the scale of a few frames
 
     x_k = s(t_k) + sum_j a_j sin(2 pi f_j u_k) + b_j cos(2 pi f_j u_k) + noise,
 
-with ``s`` a cubic B-spline in time (knots every ``dk`` frames, chosen with the harmonics by AICc, 2 to 48) and the
-harmonics ``f_j`` = 1, 2, 3 cycles/px (period 1) and 0.5, 1.5 (period 2), fitted by weighted least
-squares (weights ``1/sigma^2``) per axis on the whole target.  The bias is removed when it is
-significant (F test, p < 1e-3) and every phase bin (0.1 period) holds samples.  The samples' sigma
-then follows the record: the per-frame sigma comes from the registration residual, which held the
-template's misfit at other phases, so it is scaled by the scatter about the fit (``sqrt(chi2/dof)``,
-within 0.5-2), and the variance of the removed function at each sample (its coefficients'
-covariance) is added.
-Each point of the target is corrected with its own coefficients on the same spline spacing.  When
-the motion does not cover the phases (less than a pixel in all) the bias cannot be measured this way;
-``settings["pixel_locking"]`` then says so, and a warning names the target when its measured edges are
-sharp (total edge blur < 0.5 px) so that the bias may exceed its sigma.
+with ``s`` a cubic B-spline in time and the harmonics ``f_j`` of the position: knots every ``dk``
+frames (2 to 48) and the harmonic order (1-3 cycles/px with 0.5, 1.5; or 1-6 with 0.5-2.5: sharp optics
+and small fill factors need the higher ones) chosen together by AICc, fitted by weighted least squares
+(weights ``1/sigma^2``) per axis on the whole target.  Harmonics of a period are used only where the
+motion spans 1.5 periods and every tenth of it holds samples.
+
+The bias is removed only where the record *resolves* the motion, because when the spline cannot
+follow the motion, the harmonics of the position take up its misfit instead (a 3 Hz vibration at 50
+frames/s spanning one pixel: a 15 % "correction" of its amplitude).  So, besides significance (F test,
+p < 1e-3): the AICc's knot spacing is not the densest offered; refitted with the next denser knots, the
+phase function changes by no more than 20 % plus three times its own uncertainty; the residual is not a
+smooth misfit (Ljung-Box p < 1e-3 with a lag autocorrelation > 0.5); the amplitude is below 0.1 px.
+``settings["pixel_locking"]["axes"][i]["not_applied"]`` says which failed.
+
+Sigma then follows the record.  Where the bias is removed, the per-frame sigma (from the registration
+residual, which held the template's misfit at other phases) is scaled by the scatter about the fit
+(``sqrt(chi2/dof)``, 0.5-10) and the variance of the removed function at each sample is added.  Where
+nothing is removed, the scatter about a smooth fit of the motion alone still checks sigma: when it is
+significantly larger (chi-square, p < 1e-3) on a resolved motion, sigma is scaled up by it.  That is
+what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.
+Each point of the target is corrected with its own coefficients on the same spline spacing.
+
+When the record cannot measure the bias (a motion under 1.5 px, or not resolved), nothing is removed
+and ``settings["pixel_locking"]`` says so.  A target whose measured edges are sharp (total edge blur
+< 0.5 px) then gets the a-priori estimate :func:`a_priori_locking_px` added to its sigma, relative to
+the reference (``sqrt(2) A |sin(pi d)|``), with a warning that names it.  Processing after sampling
+(a discrete kernel, demosaicing) makes edges look blurred while the bias stays large: for a small
+motion on such a camera, the bias is neither measured nor bounded.
 
 References
 ----------
