@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import math
 import types
-import warnings
 
 import numpy as np
 import pytest
@@ -274,20 +273,19 @@ def test_single_frame_positions_use_the_documented_fallbacks():
     assert abs(cal.arcsec_per_px_hz - 1.9627) < 3 * cal.sigma_arcsec_per_px_hz
 
 
-# -- the regression against scipy.odr -------------------------------------------------------------
+# -- the regression against ODRPACK (odrpack: the maintained bindings; scipy.odr goes in SciPy 1.19) -------
 
 def _odr(x, y, sx, sy):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # scipy.odr is deprecated in SciPy 1.17
-        from scipy import odr
+    odrpack = pytest.importorskip("odrpack", reason="the ODRPACK oracle needs the odrpack package (pip install "
+                                                    "'.[test]'); scipy.odr, deprecated in SciPy 1.17, is not used")
+    b0 = np.polyfit(x, y, 1)
+    return odrpack.odr_fit(lambda t, beta: beta[0] + beta[1] * t, np.asarray(x, float), np.asarray(y, float),
+                           np.array([b0[1], b0[0]]), weight_x=1.0 / np.asarray(sx, float) ** 2,
+                           weight_y=1.0 / np.asarray(sy, float) ** 2, sstol=1e-15, partol=1e-15, maxit=1000,
+                           diff_scheme="central")
 
-        model = odr.Model(lambda beta, t: beta[0] + beta[1] * t)
-        b0 = np.polyfit(x, y, 1)
-        return odr.ODR(odr.RealData(x, y, sx=sx, sy=sy), model, beta0=[b0[1], b0[0]],
-                       sstol=1e-15, partol=1e-15, maxit=1000).run()
 
-
-def test_regression_matches_scipy_odr_on_the_calibration_data():
+def test_regression_matches_odrpack_on_the_calibration_data():
     cal = calibrate_angular(synth(np.random.default_rng(61)))
     for fit in (cal.hz, cal.v):
         out = _odr(fit.offset_rad, fit.coord_px, fit.sigma_offset_rad, fit.sigma_coord_px)

@@ -67,8 +67,8 @@ __all__ = ["correct_pixel_locking", "a_priori_locking_px", "LOCKING_FREQS_PER_PX
 
 log = logging.getLogger(__name__)
 
-#: harmonics of the phase function, cycles/px, by order (chosen by AIC): period 1 (1..3 or 1..6) and
-#: period 2 (0.5, 1.5, or up to 2.5); sharp optics and small fill factors need the higher ones
+#: harmonics of the phase function, cycles/px, by order (chosen by AICc): period 1 (1..3 or 1..6) and
+#: period 2 (0.5, 1.5, or up to 2.5); sharp optics and small fill factors need the higher ones (AICc)
 LOCKING_FREQS_PER_PX = ((1.0, 2.0, 3.0, 0.5, 1.5), (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.5, 1.5, 2.5))
 _KNOT_FRAMES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
 _MIN_SAMPLES = 60
@@ -207,24 +207,13 @@ def _record_scatter(k, x, s) -> float | None:
     above 1 (chi-square test, p < 1e-3) and the motion is resolved (AICc's knots not the densest, the
     residual not a smooth misfit); else None.  What a lossy codec adds to each frame (not periodic in
     position, so no correction can remove it) appears here and nowhere in the per-frame sigma."""
-    best = None
-    w = 1.0 / s
-    n = x.size
-    if n < _MIN_SAMPLES:
+    if x.size < _MIN_SAMPLES:
         return None
-    for dk in _KNOT_FRAMES:
-        if (k.max() - k.min()) / dk < 3:
-            break
-        _, _, r, m = _solve(_spline_basis(k, dk), np.zeros((n, 0)), x, w)
-        if n - m - 1 <= 0:
-            continue
-        chi = float(r @ r)
-        aic = n * np.log(max(chi, 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
-        if best is None or aic < best[0]:
-            best = (aic, dk, chi, n - m, r)
+    best = _best_knots(k, x, 1.0 / s, np.zeros((x.size, 0)))
     if best is None or best[1] == _KNOT_FRAMES[0]:
         return None
-    _, _, chi, dof, r = best
+    _, _, r, m = best
+    chi, dof = float(r @ r), x.size - m
     white_p, rho = _whiteness(r)
     if white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
         return None
@@ -248,28 +237,35 @@ def _whiteness(r: np.ndarray) -> tuple[float, float]:
     return float(stats.chi2.sf(q, lags.size)), float(np.max(np.abs(rho)))
 
 
+def _best_knots(k, x, w, F):
+    """The knot spacing of the lowest AICc for ``x ~ spline + F a`` (weights ``w``): (aicc, dk, weighted
+    residual, n_params), or None.  AICc: the small-sample correction matters, the densest spline has
+    ~n/2 coefficients."""
+    n, best = x.size, None
+    for dk in _KNOT_FRAMES:
+        if (k.max() - k.min()) / dk < 3:
+            break
+        _, _, r, m = _solve(_spline_basis(k, dk), F, x, w)
+        if n - m - 1 <= 0:
+            continue
+        aic = n * np.log(max(float(r @ r), 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
+        if best is None or aic < best[0]:
+            best = (aic, dk, r, m)
+    return best
+
+
 def _choose_model(k, x, s, x_ref) -> tuple[int, tuple]:
-    """Knot spacing (frames) and harmonics (cycles/px) of the lowest AIC; harmonics only where every
-    phase bin of their period holds samples (none at all: ``(0, ())``)."""
+    """Knot spacing (frames) and harmonics (cycles/px) of the lowest AICc; harmonics only where the motion
+    covers their period (:func:`_covered`; none at all: ``(0, ())``)."""
     u = x_ref + x
     best = None
-    w = 1.0 / s
     for order in LOCKING_FREQS_PER_PX:
         freqs = tuple(f for f in order if _covered(u, 1.0 if f >= 1 else 2.0))
         if not freqs:
             continue
-        F = _harmonics(u, freqs)
-        for dk in _KNOT_FRAMES:
-            if (k.max() - k.min()) / dk < 3:
-                break
-            _, _, r, m = _solve(_spline_basis(k, dk), F, x, w)
-            n = x.size
-            if n - m - 1 <= 0:
-                continue
-            # AICc: the small-sample correction matters, the finest spline has ~n/2 coefficients
-            aic = n * np.log(max(float(r @ r), 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
-            if best is None or aic < best[0]:
-                best = (aic, dk, freqs)
+        b = _best_knots(k, x, 1.0 / s, _harmonics(u, freqs))
+        if b is not None and (best is None or b[0] < best[0]):
+            best = (b[0], b[1], freqs)
     return (best[1], best[2]) if best else (0, ())
 
 
