@@ -206,8 +206,10 @@ def test_tum_errors(tmp_path):
     f.write_text("0 0 0 0 0 0 0 1\n0.2 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n")
     with pytest.raises(OptivibError, match=r"s\.txt: line 3: time 0\.1 s out of order \(previous sample, line 2"):
         read_tum(f)
-    f.write_text("0 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n")
-    with pytest.raises(OptivibError, match=r"s\.txt: line 2: time 0 s duplicated"):
+    # a repeated time with another pose: an error naming both lines
+    f.write_text("0 0 0 0 0 0 0 1\n0 0.5 0 0 0 0 0 1\n")
+    with pytest.raises(OptivibError, match=r"s\.txt: line 2: time 0 s repeated with another pose \(previous "
+                                           r"sample, line 1"):
         read_tum(f)
     f.write_text("# only a comment\n\n")
     with pytest.raises(OptivibError, match=r"s\.txt: no poses found \(empty file\?\)"):
@@ -326,3 +328,16 @@ def test_pose_csv_first_bad_row_wins(tmp_path):
     f.write_text(head + "0,0,0,0,0,0,0,1,1\n0.1,0,0,0,0,0,0,1,yes\n")
     with pytest.raises(OptivibError, match=r"o\.csv: line 3, column 9 \(valid\): expected a number, got 'yes'"):
         read_pose_csv(f)
+
+
+def test_an_exactly_repeated_line_is_dropped_with_a_warning(tmp_path, caplog):
+    """What published ground truth has (TUM RGB-D fr2/desk repeats a line): evaluators accept it, so do we."""
+    f = tmp_path / "gt.txt"
+    f.write_text("0 0 0 0 0 0 0 1\n0.1 1 2 3 0 0 0 1\n0.1 1 2 3 0 0 0 1\n0.2 2 2 3 0 0 0 1\n")
+    with caplog.at_level("WARNING"):
+        tr = read_tum(f)
+    np.testing.assert_array_equal(tr.t_s, [0.0, 0.1, 0.2])
+    np.testing.assert_array_equal(tr.meta["line"], [1, 2, 4])
+    np.testing.assert_array_equal(tr.position_m[1], [1, 2, 3])
+    assert "gt.txt: 1 line repeating the previous one exactly (time and pose) dropped: line 3" in caplog.text
+

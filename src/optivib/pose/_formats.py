@@ -10,8 +10,9 @@ naming the file, the line (1-based) and, where it applies, the column::
     poses.txt: line 7: expected 8 fields (t tx ty tz qx qy qz qw), got 7
 
 * malformed lines (wrong number of fields, non-numeric fields), an empty file,
-  and times that are not strictly increasing (out of order or duplicated) are
-  errors;
+  times out of order, and a repeated time with other values are errors naming both lines;
+  a line repeating the previous one exactly (time and pose: what some published ground-truth
+  files have, TUM RGB-D fr2/desk among them) is dropped with a warning naming it;
 * a quaternion whose norm is off by more than
   :data:`optivib.pose._trajectory.QUAT_NORM_TOL` is not an error: that sample is
   flagged ``valid=False`` with reason ``"non_unit_quaternion"``; non-finite
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +35,8 @@ import numpy as np
 from .._errors import OptivibError
 from ..io._csvfile import csv_records, first_failure, mask_of, read_csv_columns
 from ._trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 __all__ = ["read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
            "read_pose_csv", "write_pose_csv", "read_trajectory", "ROT_ORTHO_TOL"]
@@ -80,10 +84,27 @@ def _build(path, fmt: str, t, p, q, lines, *, valid=None, reasons=None, name=Non
     if not np.all(np.isfinite(t)):
         k = int(np.flatnonzero(~np.isfinite(t))[0])
         raise OptivibError(f"{path}: line {lines[k]}: expected a finite time, got {t[k]!r}")
+    p = np.asarray(p, float).reshape(t.size, -1)
+    q = np.asarray(q, float).reshape(t.size, -1)
     d = np.diff(t)
+    same = (d == 0) & np.all((p[1:] == p[:-1]) | (np.isnan(p[1:]) & np.isnan(p[:-1])), axis=1) \
+        & np.all((q[1:] == q[:-1]) | (np.isnan(q[1:]) & np.isnan(q[:-1])), axis=1)
+    if same.any():
+        drop = np.flatnonzero(same) + 1
+        log.warning("%s: %d line%s repeating the previous one exactly (time and pose) dropped: line%s %s", path,
+                    drop.size, "s" if drop.size > 1 else "", "s" if drop.size > 1 else "",
+                    ", ".join(str(lines[k]) for k in drop[:5]) + (", ..." if drop.size > 5 else ""))
+        keep = np.ones(t.size, bool)
+        keep[drop] = False
+        t, p, q, lines = t[keep], p[keep], q[keep], lines[keep]
+        if valid is not None:
+            valid = np.asarray(valid, bool)[keep]
+        if reasons is not None:
+            reasons = np.asarray(reasons, dtype=object)[keep]
+        d = np.diff(t)
     if np.any(d <= 0):
         k = int(np.flatnonzero(d <= 0)[0])
-        how = "duplicated" if d[k] == 0 else "out of order"
+        how = "repeated with another pose" if d[k] == 0 else "out of order"
         raise OptivibError(f"{path}: line {lines[k + 1]}: time {t[k + 1]:.9g} s {how} (previous sample, line "
                            f"{lines[k]}: {t[k]:.9g} s); expected strictly increasing times")
     tr = Trajectory.from_arrays(t, p, q, valid=valid, frame=frame, name=default_name if name is None else name)
