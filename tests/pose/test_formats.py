@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from optivib._errors import OptivibError
-from optivib.pose import (Trajectory, read_kitti, read_motive_csv, read_pose_csv, read_trajectory, read_tum,
+from optivib.pose import (Trajectory, read_euroc, read_kitti, read_motive_csv, read_pose_csv, read_trajectory, read_tum,
                           write_kitti, write_motive_csv, write_pose_csv, write_tum)
 
 # Writers print 9 decimals for t, positions (m) and quaternion components: the round-trip error is at most
@@ -341,3 +341,57 @@ def test_an_exactly_repeated_line_is_dropped_with_a_warning(tmp_path, caplog):
     np.testing.assert_array_equal(tr.position_m[1], [1, 2, 3])
     assert "gt.txt: 1 line repeating the previous one exactly (time and pose) dropped: line 3" in caplog.text
 
+
+
+# -- EuRoC / ASL: the layout of state_groundtruth_estimate0/data.csv (17 columns), reproduced --------------
+_EUROC_HEAD = ("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+               "v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], "
+               "b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], "
+               "b_a_RS_S_z [m s^-2]")
+
+
+def test_euroc_ground_truth_is_read_with_ns_times_and_scalar_first_quaternions(tmp_path):
+    tr0 = _traj(12)
+    t_ns = 1403636579758555392 + np.arange(12, dtype=np.int64) * 5_000_000  # 200 Hz, ns since the epoch
+    f = tmp_path / "data.csv"
+    rows = [_EUROC_HEAD]
+    for k in range(12):
+        x, y, z = tr0.position_m[k]
+        qx, qy, qz, qw = tr0.quat_xyzw[k]
+        rows.append(f"{t_ns[k]},{x:.9f},{y:.9f},{z:.9f},{qw:.9f},{qx:.9f},{qy:.9f},{qz:.9f},"
+                    + ",".join(["0.1"] * 9))
+    f.write_text("\n".join(rows) + "\n")
+    for tr in (read_euroc(f), read_trajectory(f)):
+        assert tr.meta["format"] == "euroc" and tr.n == 12 and tr.valid.all()
+        # the ns integers kept exactly, then s: float64 of 1.4e9 s steps by 0.24 us
+        np.testing.assert_allclose(np.diff(tr.t_s), 0.005, atol=5e-7)
+        assert tr.t_s[0] == pytest.approx(1403636579.758555392, abs=5e-7)
+        np.testing.assert_allclose(tr.position_m, tr0.position_m, atol=ATOL)
+        _same_rot(tr.quat_xyzw, tr0.quat_xyzw, 2e-9)
+
+
+def test_euroc_position_only_and_bad_files(tmp_path):
+    f = tmp_path / "leica.csv"
+    f.write_text("#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m]\n1000,1,2,3\n2000,1,2,4\n")
+    tr = read_euroc(f)
+    assert not tr.valid.any() and set(tr.reason) == {"no_orientation"}
+    np.testing.assert_allclose(tr.t_s, [1e-6, 2e-6])
+    f.write_text(_EUROC_HEAD + "\n1000,1,2,3,1,0,0,0\n")
+    with pytest.raises(OptivibError, match=r"leica\.csv: line 2: expected 17 fields \(as the header\), got 8"):
+        read_euroc(f)
+    f.write_text("#timestamp [ns], a, b\n1,2,3\n")
+    with pytest.raises(OptivibError, match=r"leica\.csv: line 1: expected position columns p_\*_x"):
+        read_euroc(f)
+    f.write_text("#time, p_x, p_y, p_z\n1,2,3,4\n")
+    with pytest.raises(OptivibError, match=r"line 1: expected an EuRoC header"):
+        read_euroc(f)
+    f.write_text("#timestamp, p_x, p_y, p_z\n1.5e3,2,3,4\n")
+    with pytest.raises(OptivibError, match=r"line 2, column 1 \(timestamp \[ns\]\): expected an integer"):
+        read_euroc(f)
+
+
+def test_cli_format_choices_are_the_readers():
+    from optivib.cli._fuse import FORMATS as CLI_FORMATS
+    from optivib.pose._formats import FORMATS
+
+    assert CLI_FORMATS == FORMATS

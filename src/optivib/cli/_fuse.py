@@ -19,7 +19,8 @@ from .._errors import OptivibError
 
 logger = logging.getLogger(__name__)
 
-FORMATS = ("auto", "tum", "kitti", "motive", "csv")
+#: optivib.pose._formats.FORMATS, spelled out: the CLI imports no NumPy/SciPy before a command runs
+FORMATS = ("auto", "tum", "kitti", "motive", "csv", "euroc")
 #: fused.csv columns before the per-source ``used_<name>`` columns
 FUSED_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw", "state", "sigma_x_m", "sigma_y_m",
                  "sigma_z_m", "sigma_rx_rad", "sigma_ry_rad", "sigma_rz_rad")

@@ -6,7 +6,7 @@ Quaternions are scalar-last ``(qx, qy, qz, qw)`` everywhere (SciPy's order, and 
 
 from ._calibrate import FrameFit, LeverArm, align_trajectories, apply_lever_arm, fit_similarity, icp, lever_arm
 from ._errors_table import ErrorTable, errors_markdown, pose_errors
-from ._formats import (read_kitti, read_motive_csv, read_pose_csv, read_trajectory, read_tum, write_kitti,
+from ._formats import (read_euroc, read_kitti, read_motive_csv, read_pose_csv, read_trajectory, read_tum, write_kitti,
                        write_motive_csv, write_pose_csv, write_tum)
 from ._fusion import (FusedPose, Weights, cov_trace_below, fuse, resample, rotation_error, weights_from_covariance,
                       weights_from_reference)
@@ -18,7 +18,7 @@ from ._trajectory import Trajectory
 __all__ = [
     "Trajectory",
     "read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
-    "read_pose_csv", "write_pose_csv", "read_trajectory",
+    "read_pose_csv", "write_pose_csv", "read_euroc", "read_trajectory",
     "MARKER_KINDS", "marker_poses", "marker_dictionary", "left_jacobian_so3", "render_planar_marker",
     "FrameFit", "LeverArm", "fit_similarity", "align_trajectories", "icp", "lever_arm", "apply_lever_arm",
     "GMA_ALPHA", "gma", "gma_rotation", "gma_trajectory",

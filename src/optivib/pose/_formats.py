@@ -1,4 +1,4 @@
-"""Pose-trajectory file formats: TUM, KITTI, OptiTrack Motive CSV and a generic CSV.
+"""Pose-trajectory file formats: TUM, KITTI, OptiTrack Motive CSV, EuRoC/ASL CSV and a generic CSV.
 
 Every reader returns a :class:`~optivib.pose.Trajectory` (SI units, quaternions
 **scalar-last** ``(qx, qy, qz, qw)``); every writer writes atomically
@@ -39,7 +39,7 @@ from ._trajectory import Trajectory
 log = logging.getLogger(__name__)
 
 __all__ = ["read_tum", "write_tum", "read_kitti", "write_kitti", "read_motive_csv", "write_motive_csv",
-           "read_pose_csv", "write_pose_csv", "read_trajectory", "ROT_ORTHO_TOL"]
+           "read_pose_csv", "write_pose_csv", "read_euroc", "read_trajectory", "ROT_ORTHO_TOL"]
 
 #: a KITTI rotation block ``R`` is accepted when ``max|R^T R - I| <= ROT_ORTHO_TOL`` and ``det R > 0``.
 #: KITTI files print 6-7 significant digits (orthonormality error ~1e-6), so 1e-3 only rejects
@@ -635,14 +635,80 @@ def write_pose_csv(path, traj: Trajectory, *, euler: str | None = None) -> None:
             w.writerow([f"{traj.t_s[k]:.9f}", *cells, int(bool(traj.valid[k])), traj.reason[k]])
 
 
+# ----------------------------------------------------------------------------- EuRoC / ASL
+def read_euroc(path, *, name: str | None = None, frame: str = "world") -> Trajectory:
+    """Read an EuRoC / ASL pose CSV (``state_groundtruth_estimate0/data.csv``, ``vicon0/data.csv``,
+    ``leica0/data.csv``, and estimates written in that layout).
+
+    The first line is the header, starting with ``#``: ``#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m],
+    p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], ...``.  The time is in **nanoseconds**;
+    the position columns are the first three named ``p_*_x``, ``p_*_y``, ``p_*_z`` (m), the quaternion
+    the ``q_*_w``, ``q_*_x``, ``q_*_y``, ``q_*_z`` ones, **scalar first** in the file (returned
+    scalar-last, as everywhere in optivib).  Other columns (velocity, biases) are ignored; a leica0 file
+    (position only) gives identity orientations flagged ``valid=False`` with reason ``"no_orientation"``.
+
+    Raises
+    ------
+    OptivibError
+        No ``#timestamp`` header or no position columns (naming what was found), a row with another
+        number of fields than the header, a non-numeric field (line and column), times out of order.
+    """
+    text = _read_text(path)
+    lines_all = text.splitlines()
+    head_i = next((i for i, ln in enumerate(lines_all) if ln.strip()), None)
+    if head_i is None:
+        raise OptivibError(f"{path}: empty file; expected an EuRoC CSV")
+    head = [c.strip().lstrip("#").split("[")[0].strip() for c in lines_all[head_i].split(",")]
+    if not lines_all[head_i].lstrip().startswith("#") or not head[0].startswith("timestamp"):
+        raise OptivibError(f"{path}: line {head_i + 1}: expected an EuRoC header '#timestamp [ns], p_..._x [m], "
+                           f"...', got {lines_all[head_i].strip()[:60]!r}")
+
+    def col(prefix, axis):
+        return next((j for j, h in enumerate(head) if h.startswith(prefix) and h.endswith("_" + axis)), None)
+
+    pc = [col("p_", a) for a in "xyz"]
+    qc = [col("q_", a) for a in "xyzw"]
+    if None in pc:
+        raise OptivibError(f"{path}: line {head_i + 1}: expected position columns p_*_x, p_*_y, p_*_z; the header "
+                           f"has {', '.join(head)}")
+    has_q = None not in qc
+    rows, lines, t_ns = [], [], []
+    for i, raw in enumerate(lines_all[head_i + 1:], head_i + 2):
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        f = s.split(",")
+        if len(f) != len(head):
+            raise OptivibError(f"{path}: line {i}: expected {len(head)} fields (as the header), got {len(f)}")
+        try:
+            t_ns.append(int(f[0]))  # ns since the epoch: 19 digits, more than a float holds
+        except ValueError:
+            raise OptivibError(f"{path}: line {i}, column 1 (timestamp [ns]): expected an integer, got "
+                               f"{f[0].strip()!r}") from None
+        rows.append([_num(f[j], path, i, j + 1, head[j]) for j in (*pc, *(qc if has_q else ()))])
+        lines.append(i)
+    if not rows:
+        raise OptivibError(f"{path}: no poses found (a header only?)")
+    a = np.array(rows, float)
+    t_ns = np.array(t_ns, dtype=np.int64)
+    t = t_ns * 1e-9  # float64 s since the epoch: ~0.2 us steps, far below any pose rate
+    q = a[:, 3:7] if has_q else np.tile([0.0, 0.0, 0.0, 1.0], (a.shape[0], 1))
+    valid = None if has_q else np.zeros(a.shape[0], bool)
+    reasons = None if has_q else np.full(a.shape[0], "no_orientation", dtype=object)
+    return _build(path, "euroc", t, a[:, 0:3], q, lines, valid=valid, reasons=reasons, name=name, frame=frame,
+                  default_name=Path(path).parent.name or Path(path).stem, meta={"time_unit_in_file": "ns"})
+
+
 # ----------------------------------------------------------------------------- dispatcher
-FORMATS = ("auto", "tum", "kitti", "motive", "csv")
+FORMATS = ("auto", "tum", "kitti", "motive", "csv", "euroc")
 
 
 def _sniff(path) -> str:
     text = _read_text(path)
     for raw in text.splitlines():
         s = raw.strip()
+        if s.startswith("#timestamp") and "," in s:
+            return "euroc"
         if not s or s.startswith("#"):
             continue
         if s.startswith("Format Version"):
@@ -664,9 +730,10 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
 
     Parameters
     ----------
-    format : {"auto", "tum", "kitti", "motive", "csv"}
-        ``"auto"`` looks at the content: a first line ``Format Version,...`` is Motive, a comma-separated
-        one a pose CSV, 8 whitespace-separated fields TUM, 12 KITTI.
+    format : {"auto", "tum", "kitti", "motive", "csv", "euroc"}
+        ``"auto"`` looks at the content: a header ``#timestamp,...`` is EuRoC/ASL, a first line
+        ``Format Version,...`` Motive, a comma-separated one a pose CSV, 8 whitespace-separated fields
+        TUM, 12 KITTI.
     times_path : path-like, optional
         KITTI times file (default: ``times.txt`` next to ``path`` if it exists).
     **kwargs
@@ -686,5 +753,7 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
         return read_kitti(path, times_path, **kwargs)
     if fmt == "motive":
         return read_motive_csv(path, **kwargs)
+    if fmt == "euroc":
+        return read_euroc(path, **kwargs)
     return read_pose_csv(path, **kwargs)
 
