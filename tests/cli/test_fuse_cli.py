@@ -174,3 +174,34 @@ def test_missing_file(tmp_path, capsys):
     rc = main(["fuse", str(a), str(tmp_path / "nope.csv"), "--reference", str(ref), "-o", str(tmp_path / "o")])
     _one_line_error(capsys.readouterr().err)
     assert rc == 1
+
+
+def _write_kitti(path, p, r):
+    M = np.concatenate([r.as_matrix(), p[:, :, None]], axis=2).reshape(len(p), 12)
+    path.write_text("".join(" ".join(f"{v:.9e}" for v in row) + "\n" for row in M))
+    return path
+
+
+def test_kitti_files_without_times_pair_by_index(tmp_path, capsys):
+    """KITTI's own evaluation pairs poses by index: two files of the same length and no times.txt are fused
+    and compared pose by pose, and the output says so; files of different lengths are a one-line error."""
+    t = np.arange(N) * DT
+    p, r = _truth(t)
+    d = tmp_path / "kitti"
+    d.mkdir()
+    ref = _write_kitti(d / "gt.txt", p, r)
+    n = np.random.default_rng(3).normal(size=(N, 6)) * np.r_[[2e-3] * 3, [np.radians(0.2)] * 3]
+    est = _write_kitti(d / "est.txt", p + n[:, :3], Rotation.from_rotvec(n[:, 3:]) * r)
+    out = tmp_path / "out"
+    assert main(["fuse", str(est), "--reference", str(ref), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "paired by index, t = pose number" in err and f"{N} poses each" in err
+    rec = json.loads((out / "errors.json").read_text())
+    e = [x for x in rec["errors"] if x["name"] == "est"][0]
+    # pose-by-pose: the error is the added noise, 2 mm per axis (x1000: mm); 600 samples know it to 3 %
+    for v in list(e["rms"].values())[:3]:
+        assert v == pytest.approx(2.0, rel=0.12)
+    _write_kitti(d / "short.txt", p[:-5], r[:-5])
+    rc = main(["fuse", str(d / "short.txt"), "--reference", str(ref), "-o", str(tmp_path / "o2")])
+    line = _one_line_error(capsys.readouterr().err)
+    assert rc == 1 and "pair by index" in line and f"({N - 5} poses)" in line and "times.txt" in line

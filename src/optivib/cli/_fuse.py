@@ -52,7 +52,21 @@ def _read_all(paths, reference, fmt):
             name, i = f"{base}{i}", i + 1
         seen.add(name.upper())
         sources.append(dataclasses.replace(s, name=name))
+    _check_index_times([ref, *sources])
     return sources, ref
+
+
+def _check_index_times(trajs) -> None:
+    """KITTI files without times pair by index: all of them, and all of the same length."""
+    by_index = [t for t in trajs if t.meta.get("time_from") == "index"]
+    if not by_index:
+        return
+    names = ", ".join(f"{t.meta.get('path', t.name)} ({t.n} poses)" for t in trajs)
+    if len(by_index) != len(trajs) or len({t.n for t in trajs}) != 1:
+        raise OptivibError(f"KITTI poses without a times file pair by index, so every file needs as many poses and "
+                           f"no times: {names}; give times files (times.txt next to each)")
+    logger.warning("no times files: the %d trajectories (%d poses each) are paired by index, t = pose number",
+                   len(trajs), trajs[0].n)
 
 
 def _auto_max_age(sources) -> float:

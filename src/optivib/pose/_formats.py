@@ -211,14 +211,16 @@ def _read_times(times_path) -> tuple[np.ndarray, list[int]]:
     return a[:, 0], lines
 
 
-def read_kitti(path, times_path, *, name: str | None = None, frame: str = "slam",
+def read_kitti(path, times_path=None, *, name: str | None = None, frame: str = "slam",
                ortho_tol: float = ROT_ORTHO_TOL) -> Trajectory:
     """Read a KITTI odometry trajectory and its times file.
 
     ``path`` holds 12 whitespace-separated numbers per line: the row-major 3x4 matrix ``[R | t]``
     (``r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz``, t in m); ``times_path`` one time (s) per line
-    (KITTI's ``times.txt``), as many as poses.  The returned quaternions are **scalar-last**
-    ``(qx, qy, qz, qw)`` (SciPy ``Rotation.from_matrix``).
+    (KITTI's ``times.txt``), as many as poses; ``None``: the pose number is the time
+    (``meta["time_from"] = "index"``), so that two such files pair by index, as KITTI's own evaluation
+    pairs them.  The returned quaternions are **scalar-last** ``(qx, qy, qz, qw)`` (SciPy
+    ``Rotation.from_matrix``).
 
     Parameters
     ----------
@@ -250,7 +252,10 @@ def read_kitti(path, times_path, *, name: str | None = None, frame: str = "slam"
     if not rows:
         raise OptivibError(f"{path}: no poses found (empty file?)")
     T = np.array(rows)
-    t, tlines = _read_times(times_path)
+    if times_path is None:
+        t, tlines = np.arange(T.shape[0], dtype=float), lines
+    else:
+        t, tlines = _read_times(times_path)
     if t.size != T.shape[0]:
         raise OptivibError(f"{times_path}: expected {T.shape[0]} times (one per pose in {path}), got {t.size}")
     d = np.diff(t)
@@ -265,8 +270,8 @@ def read_kitti(path, times_path, *, name: str | None = None, frame: str = "slam"
     fin = np.all(np.isfinite(T.reshape(n, -1)), axis=1)
     if fin.any():
         q[fin] = Rotation.from_matrix(T[fin, :, :3]).as_quat()
-    return _build(path, "kitti", t, p, q, lines, name=name, frame=frame, default_name=Path(path).stem,
-                  meta={"times_path": str(times_path)})
+    meta = {"times_path": str(times_path)} if times_path is not None else {"time_from": "index"}
+    return _build(path, "kitti", t, p, q, lines, name=name, frame=frame, default_name=Path(path).stem, meta=meta)
 
 
 def write_kitti(path, traj: Trajectory, times_path, *, invalid: str = "skip") -> None:
@@ -735,7 +740,8 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
         ``Format Version,...`` Motive, a comma-separated one a pose CSV, 8 whitespace-separated fields
         TUM, 12 KITTI.
     times_path : path-like, optional
-        KITTI times file (default: ``times.txt`` next to ``path`` if it exists).
+        KITTI times file (default: ``times.txt`` next to ``path`` if it exists; without one, the pose
+        number is the time, ``meta["time_from"] == "index"``: such files pair by index).
     **kwargs
         Passed to the reader (``name``, ``frame``, ``body``, ``euler``, ...).
     """
@@ -745,11 +751,8 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
     if fmt == "tum":
         return read_tum(path, **kwargs)
     if fmt == "kitti":
-        if times_path is None:
-            cand = Path(path).with_name("times.txt")
-            if not cand.is_file():
-                raise OptivibError(f"{path}: KITTI poses need a times file (times_path=, or times.txt next to it)")
-            times_path = cand
+        if times_path is None and Path(path).with_name("times.txt").is_file():
+            times_path = Path(path).with_name("times.txt")
         return read_kitti(path, times_path, **kwargs)
     if fmt == "motive":
         return read_motive_csv(path, **kwargs)
