@@ -205,3 +205,23 @@ def test_kitti_files_without_times_pair_by_index(tmp_path, capsys):
     rc = main(["fuse", str(d / "short.txt"), "--reference", str(ref), "-o", str(tmp_path / "o2")])
     line = _one_line_error(capsys.readouterr().err)
     assert rc == 1 and "pair by index" in line and f"({N - 5} poses)" in line and "times.txt" in line
+
+
+def test_ape_rpe_in_the_outputs_and_bad_deltas(tmp_path, capsys):
+    (a, b), ref = _scene(tmp_path)
+    out = tmp_path / "out"
+    assert main(["fuse", str(a), str(b), "--reference", str(ref), "--association", "nearest", "--max-diff",
+                 "0.005", "--rpe-delta", "10frames", "-o", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert "APE and RPE" in stdout and "nearest, max diff 0.005 s" in stdout
+    ev = {e["name"]: e for e in json.loads((out / "errors.json").read_text())["evaluation"]}
+    assert set(ev) == {"A", "B", "fused"}
+    # same time base: every valid pose of A pairs exactly (600 minus its 50-sample dropout)
+    assert ev["A"]["pairs"] == N - 50 and ev["A"]["rpe"]["unit"] == "frames"
+    # APE translation of B: the norm of its 3-axis noise (2, 2.5, 3 mm): sqrt(sum) = 4.4 mm, within 10 %
+    assert ev["B"]["ape"]["translation_m"]["rmse"] == pytest.approx(np.sqrt(np.sum(SIG_B[:3] ** 2)), rel=0.1)
+    assert "APE and RPE" in (out / "errors.md").read_text()
+    for bad in ("10", "0frames", "1 km", "-1s"):
+        rc = main(["fuse", str(a), "--reference", str(ref), "--rpe-delta", bad, "-o", str(tmp_path / "o2")])
+        line = _one_line_error(capsys.readouterr().err)
+        assert rc == 1 and "--rpe-delta" in line and "frames, s or m" in line

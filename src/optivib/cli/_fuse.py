@@ -12,6 +12,7 @@ import dataclasses
 import json
 import logging
 import math
+import re
 
 import click
 
@@ -31,6 +32,14 @@ def _nonneg_time(ctx, param, value):
     if value is not None and not (value >= 0):  # inf allowed (no limit), NaN and negatives not
         raise OptivibError(f"{param.opts[0]} {value:g}: expected a time >= 0 in s")
     return value
+
+
+def _rpe_delta(ctx, param, value):
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(frames|s|m)\s*", value or "")
+    if not m or not float(m.group(1)) > 0:
+        raise OptivibError(f"--rpe-delta {value!r}: expected a positive number and a unit, frames, s or m "
+                           f"(e.g. 10frames, 1s, 0.5m)")
+    return float(m.group(1)), m.group(2)
 
 
 def _span(traj) -> str:
@@ -91,6 +100,37 @@ def _check_overlap(sources, ref):
                                f"({_span(ref)}) in time; check the clocks or the files")
 
 
+def _evaluate(trajs, ref, association, max_diff, rpe_delta) -> list[dict]:
+    """APE and RPE of each trajectory against ``ref`` (:mod:`optivib.pose._ape_rpe`)."""
+    from ..pose._ape_rpe import ape, associate, rpe
+
+    out = []
+    for t in trajs:
+        pairs = associate(t, ref, method=association, max_diff_s=max_diff)
+        out.append({"name": t.name, "association": association,
+                    "max_diff_s": max_diff if association == "nearest" else None, "pairs": pairs.n,
+                    "ape": ape(pairs), "rpe": rpe(pairs, *rpe_delta)})
+    return out
+
+
+def _evaluation_markdown(evaluation, ref_name) -> str:
+    if not evaluation:
+        return ""
+    e0 = evaluation[0]
+    how = e0["association"] + (f", max diff {e0['max_diff_s']:g} s" if e0["max_diff_s"] is not None else "")
+    d = e0["rpe"]
+    lines = [f"## APE and RPE (against {ref_name}; pairs: {how}; RPE over {d['delta']:g} {d['unit']})", "",
+             "| trajectory | pairs | APE RMSE mm | APE max mm | APE RMSE deg | RPE pairs | RPE RMSE mm | "
+             "RPE RMSE deg |", "|---|---|---|---|---|---|---|---|"]
+    for e in evaluation:
+        a, r = e["ape"], e["rpe"]
+        lines.append(f"| {e['name']} | {e['pairs']} | {1e3 * a['translation_m']['rmse']:.4f} | "
+                     f"{1e3 * a['translation_m']['max']:.4f} | {a['rotation_deg']['rmse']:.4f} | "
+                     f"{r['translation_m']['n']} | {1e3 * r['translation_m']['rmse']:.4f} | "
+                     f"{r['rotation_deg']['rmse']:.4f} |")
+    return "\n" + "\n".join(lines) + "\n"
+
+
 @click.command("fuse", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("sources", nargs=-1, required=True, metavar="SOURCE...")
 @click.option("--reference", "reference", required=True, metavar="REF",
@@ -112,8 +152,18 @@ def _check_overlap(sources, ref):
 @click.option("--align-frames", is_flag=True,
               help="First map each source into the reference frame (time-matched rigid fit of the positions).")
 @click.option("--scale", is_flag=True, help="With --align-frames: also fit a scale (monocular SLAM).")
+@click.option("--association", type=click.Choice(("interpolate", "nearest")), default="interpolate",
+              show_default=True,
+              help="APE/RPE pose pairs: the reference interpolated at each estimate time, or the nearest stamps "
+                   "within --max-diff (the common evaluator's convention: published numbers reproduce).")
+@click.option("--max-diff", "max_diff", type=float, default=0.01, show_default=True, metavar="S",
+              callback=_nonneg_time, help="--association nearest: largest time difference of a pair, s.")
+@click.option("--rpe-delta", "rpe_delta", default="1frames", show_default=True, metavar="DELTA[frames|s|m]",
+              callback=_rpe_delta, help="RPE over pose pairs this far apart: in frames, seconds or metres of the "
+                                        "reference's path (e.g. 10frames, 1s, 0.5m).")
 @click.option("-o", "--output", "output", required=True, metavar="OUTDIR", help="Output folder (created if needed).")
-def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_frames, scale, output):
+def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_frames, scale, association,
+         max_diff, rpe_delta, output):
     """Fuse 6-DOF pose sources (confidence-weighted, with fallback); errors against a reference.
 
     Per sample of the common time base (every time of every source), the
@@ -178,6 +228,8 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
     tables = [pose_errors(s, ref) for s in srcs]
     if fused.traj.valid.any():
         tables.append(pose_errors(fused.traj, ref))
+    evaluation = _evaluate([*srcs, *([fused.traj] if fused.traj.valid.any() else [])], ref, association, max_diff,
+                           rpe_delta)
     fig_traj = plot_pose_trajectories(srcs, ref, fused=fused.traj)
     fig_dof = plot_pose_dof(fused, srcs, ref)
 
@@ -201,6 +253,7 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
                 + (f", calibration window {window[0]:g} to {window[1]:g} s" if window else "") + "):\n\n")
         f.write(weights.to_markdown() + "\n")
         f.write(errors_markdown(tables))
+        f.write(_evaluation_markdown(evaluation, ref.name))
         f.write("\nStates: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fused.state_fraction().items()) + "\n")
 
         f = stack.enter_context(atomic_write(out / "errors.json"))
@@ -215,6 +268,7 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
             "max_gap_s": None if max_gap is None or math.isinf(max_gap) else max_gap,
             "weights": weights.to_dict(),
             "errors": [t.to_dict() for t in tables],
+            "evaluation": evaluation,
             "state_fraction": fused.state_fraction(),
             "n_transitions": len(fused.transitions),
             "units": {"position": "mm", "orientation": "deg (rotation-vector error log(R R_ref^T) components)"},
@@ -228,5 +282,6 @@ def fuse(sources, reference, fmt, weights_from, window, max_age, max_gap, align_
             fig.savefig(png, format="png", dpi=120)
 
     click.echo(errors_markdown(tables).rstrip())
+    click.echo(_evaluation_markdown(evaluation, ref.name).rstrip())
     click.echo("states: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fused.state_fraction().items()))
     logger.info("wrote %s to %s", ", ".join(OUTPUTS), out)

@@ -69,7 +69,7 @@ def _scene(tracker: str, seed: int):
     if tracker == "circle":
         return DiscScene(((40.37, 39.71, 10.0, -150.0),), background=200.0), (80, 80)
     if tracker == "points":
-        return DiscScene.speckle((96, 96), 60, seed + 101), (96, 96)
+        return DiscScene.speckle((96, 96), 200, seed + 101), (96, 96)  # texture SNR >= 25 in every window
     raise ValueError(f"tracker {tracker!r}: expected one of {', '.join(TRACKERS)}")
 
 
