@@ -744,7 +744,15 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
         number is the time, ``meta["time_from"] == "index"``: such files pair by index).
     **kwargs
         Passed to the reader (``name``, ``frame``, ``body``, ``euler``, ...).
+
+    ``path`` may also be ``BAG#TOPIC`` (ROS1 ``.bag``, ROS2 folder, ``.db3``, ``.mcap``; TF topics as
+    ``BAG#/tf:PARENT->CHILD``): :func:`optivib.pose._ros.read_ros_trajectory`.
     """
+    from ._ros import read_ros_trajectory, split_ros_spec
+
+    ros = split_ros_spec(path)
+    if ros is not None:
+        return read_ros_trajectory(ros[0], ros[1], chain=ros[2], **kwargs)
     if format not in FORMATS:
         raise OptivibError(f"format={format!r}: expected one of {', '.join(FORMATS)}")
     fmt = _sniff(path) if format == "auto" else format

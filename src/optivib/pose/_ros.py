@@ -1,0 +1,239 @@
+"""Pose trajectories from ROS recordings: ROS1 ``.bag``, ROS2 bag folders/``.db3``/``.mcap`` (via ``rosbags``).
+
+Selected as ``PATH#TOPIC`` (:func:`split_ros_spec`); for ``tf2_msgs/TFMessage`` topics (``/tf``,
+``/tf_static``) as ``PATH#/tf:PARENT->CHILD``, the chain from ``PARENT`` to ``CHILD`` composed from the
+transforms of the topic (and of ``/tf_static``, read too, when present), links in either direction.
+
+Message types: ``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped`` (the 6x6
+covariance kept, reordered to optivib's ``(dp, dr)``: ROS orders it x, y, z, rot x, rot y, rot z, the
+same), ``nav_msgs/Odometry`` (its pose and pose covariance), ``geometry_msgs/TransformStamped`` and
+``tf2_msgs/TFMessage``.  Times are the header stamps (the sensor's clock), not the bag's receive times;
+a message with a zero stamp takes the receive time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import OptivibError
+from ._trajectory import Trajectory
+
+__all__ = ["read_ros_trajectory", "split_ros_spec", "ros_messages", "POSE_TYPES"]
+
+log = logging.getLogger(__name__)
+
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+              "nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage")
+_ROS_SUFFIXES = (".bag", ".db3", ".mcap")
+
+
+def split_ros_spec(spec) -> tuple[Path, str, str | None] | None:
+    """``PATH#TOPIC[:PARENT->CHILD]`` as ``(path, topic, chain)``; None when ``spec`` is not one (no ``#``
+    after an existing bag file or ROS2 bag folder)."""
+    s = str(spec)
+    if "#" not in s:
+        return None
+    path, _, rest = s.partition("#")
+    p = Path(path)
+    if not (p.suffix.lower() in _ROS_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file())):
+        return None
+    topic, _, chain = rest.partition(":")
+    if not topic.startswith("/"):
+        raise OptivibError(f"{spec}: expected PATH#/TOPIC (a topic name starts with '/'), got topic {topic!r}")
+    return p, topic, chain or None
+
+
+def _open(path: Path):
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:  # pragma: no cover - the extra is installed in the tests
+        raise OptivibError(f"{path}: reading ROS bags needs the rosbags package (pip install 'optivib[ros]')") \
+            from None
+    if not path.exists():
+        raise OptivibError(f"{path}: no such file or folder")
+    try:
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as e:  # rosbags raises its own per-format errors
+        raise OptivibError(f"{path}: cannot read it as a ROS bag ({type(e).__name__}: {e})") from None
+    return reader
+
+
+def ros_messages(path, topic: str, types) -> tuple[str, list[tuple[int, object]]]:
+    """``(msgtype, [(receive time ns, message), ...])`` of ``topic`` in the bag at ``path``.
+
+    Raises
+    ------
+    OptivibError
+        The topic is not in the bag (listing those it has), or its type is not one of ``types``.
+    """
+    path = Path(path)
+    reader = _open(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            have = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})) or "none"
+            raise OptivibError(f"{path}: no topic {topic}; the bag has: {have}")
+        msgtype = conns[0].msgtype
+        if msgtype not in types:
+            raise OptivibError(f"{path}#{topic}: message type {msgtype} is not supported here; expected one of "
+                               f"{', '.join(types)}")
+        return msgtype, [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
+    finally:
+        reader.close()
+
+
+def _stamp(msg, t_recv_ns: int) -> float:
+    st = msg.header.stamp
+    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+    return (ns if ns else t_recv_ns) * 1e-9
+
+
+def _pose_of(msgtype: str, msg):
+    """(position, quaternion xyzw, 6x6 covariance or None) of one pose message."""
+    if msgtype == "geometry_msgs/msg/PoseStamped":
+        p, cov = msg.pose, None
+    elif msgtype in ("geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"):
+        p, cov = msg.pose.pose, np.asarray(msg.pose.covariance, float).reshape(6, 6)
+    else:  # TransformStamped
+        tr = msg.transform
+        return ([tr.translation.x, tr.translation.y, tr.translation.z],
+                [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w], None)
+    return ([p.position.x, p.position.y, p.position.z],
+            [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w], cov)
+
+
+def read_ros_trajectory(path, topic: str, *, chain: str | None = None, name: str | None = None,
+                        frame: str | None = None) -> Trajectory:
+    """Read the poses of ``topic`` in a ROS1/ROS2 bag (see the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        ROS1 ``.bag``, ROS2 bag folder (with ``metadata.yaml``), ``.db3`` or ``.mcap``.
+    topic : str
+    chain : str, optional
+        For TF topics: ``"PARENT->CHILD"``.
+    name, frame : str, optional
+        Trajectory name (default: the topic) and frame (default: the messages' ``frame_id``, or
+        ``PARENT``).
+
+    Raises
+    ------
+    OptivibError
+        Topic absent (listing the bag's topics), unsupported type (naming it), a TF topic without a
+        chain or with a chain that never connects (naming the frames the topic has), no message.
+    """
+    path = Path(path)
+    msgtype, msgs = ros_messages(path, topic, POSE_TYPES)
+    if msgtype == "tf2_msgs/msg/TFMessage":
+        if not chain or "->" not in chain:
+            raise OptivibError(f"{path}#{topic}: a TF topic needs the chain, {path}#{topic}:PARENT->CHILD")
+        return _tf_chain(path, topic, msgs, chain, name=name)
+    if chain:
+        raise OptivibError(f"{path}#{topic}:{chain}: a chain is only for TF topics; {topic} is {msgtype}")
+    if not msgs:
+        raise OptivibError(f"{path}#{topic}: no messages")
+    t = np.array([_stamp(m, tr) for tr, m in msgs])
+    poses = [_pose_of(msgtype, m) for _, m in msgs]
+    o = np.argsort(t, kind="stable")
+    dup = np.r_[False, np.diff(t[o]) <= 0]
+    if dup.any():
+        log.warning("%s#%s: %d message%s repeating the previous header stamp dropped", path, topic, dup.sum(),
+                    "s" if dup.sum() > 1 else "")
+        o = o[~dup]
+    p = np.array([x[0] for x in poses], float)[o]
+    q = np.array([x[1] for x in poses], float)[o]
+    covs = [x[2] for x in poses]
+    cov = None
+    if covs[0] is not None:
+        cov = np.array(covs)[o]
+        if not np.any(cov):
+            cov = None  # all zeros: the publisher did not fill it in
+    fr = frame or (msgs[0][1].header.frame_id or "ros")
+    tr = Trajectory.from_arrays(t[o], p, q, cov=cov, frame=fr, name=name or topic.strip("/").replace("/", "_"))
+    return dataclasses.replace(tr, meta={"path": str(path), "format": "ros", "topic": topic, "msgtype": msgtype})
+
+
+def _tf_chain(path: Path, topic: str, msgs, chain: str, *, name=None) -> Trajectory:
+    """Compose ``PARENT->CHILD`` from the transforms of ``topic`` (plus /tf_static when present)."""
+    from scipy.spatial.transform import Rotation
+
+    from ._fusion import resample
+
+    parent, _, child = (s.strip() for s in chain.partition("->"))
+    edges: dict[tuple[str, str], list] = {}
+
+    def add(batch):
+        for t_recv, m in batch:
+            for ts in m.transforms:
+                e = (ts.header.frame_id.strip("/"), ts.child_frame_id.strip("/"))
+                edges.setdefault(e, []).append((_stamp(ts, t_recv), *_pose_of("geometry_msgs/msg/TransformStamped",
+                                                                              ts)[:2]))
+
+    add(msgs)
+    if topic != "/tf_static":
+        try:
+            add(ros_messages(path, "/tf_static", ("tf2_msgs/msg/TFMessage",))[1])
+        except OptivibError:
+            pass  # no static transforms in this bag
+    # breadth-first search over the links, either direction
+    adj: dict[str, list] = {}
+    for a, b in edges:
+        adj.setdefault(a, []).append((b, (a, b), False))
+        adj.setdefault(b, []).append((a, (a, b), True))
+    prev, todo = {parent: None}, [parent]
+    while todo and child not in prev:
+        f = todo.pop(0)
+        for g, e, inv in adj.get(f, []):
+            if g not in prev:
+                prev[g] = (f, e, inv)
+                todo.append(g)
+    if child not in prev:
+        frames = ", ".join(sorted({f for e in edges for f in e})) or "none"
+        raise OptivibError(f"{path}#{topic}: no chain of transforms from {parent} to {child}; the frames are: "
+                           f"{frames}")
+    links = []
+    f = child
+    while prev[f] is not None:
+        g, e, inv = prev[f]
+        links.append((e, inv))
+        f = g
+    links.reverse()
+    # the time base: the link with the most samples (the moving one); static ones are constant
+    series = {}
+    for e, _ in links:
+        s = sorted(edges[e], key=lambda r: r[0])
+        t = np.array([r[0] for r in s])
+        keep = np.r_[True, np.diff(t) > 0]
+        series[e] = Trajectory.from_arrays(t[keep], np.array([r[1] for r in s])[keep],
+                                           np.array([r[2] for r in s])[keep])
+    base = max(series.values(), key=lambda s: s.n).t_s
+    R = Rotation.identity(base.size)
+    p = np.zeros((base.size, 3))
+    valid = np.ones(base.size, bool)
+    for e, inv in links:
+        s = series[e]
+        if s.n == 1:  # a static link: constant
+            pe, qe, ve = np.repeat(s.position_m, base.size, 0), np.repeat(s.quat_xyzw, base.size, 0), valid
+        else:
+            r = resample(s, base)
+            pe, qe, ve = np.array(r.position_m), np.where(r.valid[:, None], r.quat_xyzw, [0, 0, 0, 1]), r.valid
+        Re = Rotation.from_quat(qe)
+        if inv:
+            Re = Re.inv()
+            pe = -Re.apply(pe)
+        # T = T * T_e: p = p + R pe, R = R Re
+        p = p + R.apply(np.where(ve[:, None], pe, 0.0))
+        R = R * Re
+        valid &= ve
+    tr = Trajectory.from_arrays(base, p, R.as_quat(), valid=valid, frame=parent,
+                                name=name or f"{parent}_to_{child}")
+    return dataclasses.replace(tr, meta={"path": str(path), "format": "ros", "topic": topic, "chain": chain,
+                                         "links": [f"{a}->{b}" + (" (inverted)" if inv else "")
+                                                   for (a, b), inv in links]})

@@ -1,0 +1,152 @@
+"""Pose trajectories from ROS1 / ROS2 / MCAP bags, written here with rosbags' own writers."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from optivib._errors import OptivibError
+from optivib.pose import read_trajectory
+
+rosbags = pytest.importorskip("rosbags", reason="ROS bags need rosbags (the 'ros' and 'test' extras)")
+from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin, Writer as Writer2  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+T0 = 1_700_000_000  # s since the epoch
+N = 50
+
+
+def _truth(k):
+    t = k * 0.02
+    p = np.array([np.sin(t), 0.5 * np.cos(t), 0.1 * t])
+    q = Rotation.from_euler("xyz", [0.1 * t, 0.2 * np.sin(t), 0.3 * t]).as_quat()
+    return T0 + t, p, q
+
+
+class _Msgs:
+    def __init__(self, store):
+        self.ts = get_typestore(store)
+        self.T = self.ts.types
+        self.ros1 = store == Stores.ROS1_NOETIC
+
+    def header(self, t, frame):
+        sec = int(np.floor(t))
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+        if self.ros1:
+            return self.T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame)
+        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+
+    def pose(self, p, q):
+        T = self.T
+        return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                                           orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2],
+                                                                                         w=q[3]))
+
+    def transform(self, t, parent, child, p, q):
+        T = self.T
+        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
+                                              rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2],
+                                                                                         w=q[3]))
+        return T["geometry_msgs/msg/TransformStamped"](header=self.header(t, parent), child_frame_id=child,
+                                                       transform=tr)
+
+    def ser(self, msg, typ):
+        return self.ts.serialize_ros1(msg, typ) if self.ros1 else self.ts.serialize_cdr(msg, typ)
+
+
+def _write(writer, m, items):
+    """``items``: (topic, msgtype, [(t, msg)]) - written in time order of receipt (10 ms after the stamp)."""
+    conns = {topic: writer.add_connection(topic, typ, typestore=m.ts) for topic, typ, _ in items}
+    rows = sorted((t, topic, typ, msg) for topic, typ, msgs in items for t, msg in msgs)
+    for t, topic, typ, msg in rows:
+        writer.write(conns[topic], int(round((t + 0.01) * 1e9)), m.ser(msg, typ))
+
+
+def test_ros1_pose_stamped_and_odometry_with_covariance(tmp_path):
+    m = _Msgs(Stores.ROS1_NOETIC)
+    T = m.T
+    cov = np.diag([1e-4, 2e-4, 3e-4, 1e-3, 2e-3, 3e-3])
+    poses, odom = [], []
+    for k in range(N):
+        t, p, q = _truth(k)
+        poses.append((t, T["geometry_msgs/msg/PoseStamped"](header=m.header(t, "map"), pose=m.pose(p, q))))
+        pwc = T["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(p, q), covariance=cov.ravel())
+        tw = T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                               angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0)),
+            covariance=np.zeros(36))
+        odom.append((t, T["nav_msgs/msg/Odometry"](header=m.header(t, "odom"), child_frame_id="base", pose=pwc,
+                                                   twist=tw)))
+    bag = tmp_path / "run.bag"
+    with Writer1(bag) as w:
+        _write(w, m, [("/slam/pose", "geometry_msgs/msg/PoseStamped", poses),
+                      ("/odom", "nav_msgs/msg/Odometry", odom)])
+    tr = read_trajectory(f"{bag}#/slam/pose")
+    truth = [_truth(k) for k in range(N)]
+    # header stamps (not the receive times, 10 ms later), to the ns the stamp holds
+    np.testing.assert_allclose(tr.t_s, [x[0] for x in truth], atol=2e-6)
+    np.testing.assert_allclose(tr.position_m, [x[1] for x in truth], atol=1e-12)
+    np.testing.assert_allclose(tr.quat_xyzw, [x[2] for x in truth], atol=1e-12)
+    assert tr.frame == "map" and tr.meta["msgtype"] == "geometry_msgs/msg/PoseStamped"
+    od = read_trajectory(f"{bag}#/odom")
+    assert od.frame == "odom" and od.cov is not None
+    np.testing.assert_allclose(od.cov[3], cov)
+
+
+@pytest.mark.parametrize("plugin", ["SQLITE3", "MCAP"])
+def test_ros2_tf_chain_composed_from_static_and_moving_links(tmp_path, plugin):
+    """world -> base (static, /tf_static), base -> arm (moving), tool -> arm published the other way round:
+    world->tool = T_wb T_ba T_ta^-1, against the same product computed here."""
+    m = _Msgs(Stores.ROS2_HUMBLE)
+    T = m.T
+    p_wb, q_wb = np.array([1.0, 2.0, 0.5]), Rotation.from_euler("z", 30, degrees=True).as_quat()
+    p_ta, q_ta = np.array([0.0, 0.0, -0.2]), Rotation.from_euler("x", 90, degrees=True).as_quat()
+    static = [(T0 + 0.0, T["tf2_msgs/msg/TFMessage"](transforms=[m.transform(T0, "world", "base", p_wb, q_wb)]))]
+    moving = []
+    for k in range(N):
+        t, p, q = _truth(k)
+        moving.append((t, T["tf2_msgs/msg/TFMessage"](transforms=[m.transform(t, "base", "arm", p, q),
+                                                                  m.transform(t, "tool", "arm", p_ta, q_ta)])))
+    bag = tmp_path / "ros2"
+    with Writer2(bag, version=9, storage_plugin=getattr(StoragePlugin, plugin)) as w:
+        _write(w, m, [("/tf_static", "tf2_msgs/msg/TFMessage", static), ("/tf", "tf2_msgs/msg/TFMessage", moving)])
+    tr = read_trajectory(f"{bag}#/tf:world->tool")
+    assert tr.n == N and tr.valid.all() and tr.frame == "world"
+    assert tr.meta["links"] == ["world->base", "base->arm", "tool->arm (inverted)"]
+    Rwb, Rta = Rotation.from_quat(q_wb), Rotation.from_quat(q_ta)
+    for k in (0, 17, N - 1):
+        _, p, q = _truth(k)
+        Rba = Rotation.from_quat(q)
+        R = Rwb * Rba * Rta.inv()
+        pos = p_wb + Rwb.apply(p + Rba.apply(-Rta.inv().apply(p_ta)))
+        np.testing.assert_allclose(tr.position_m[k], pos, atol=1e-12)
+        assert (Rotation.from_quat(tr.quat_xyzw[k]).inv() * R).magnitude() < 1e-12
+
+
+def test_bad_bags_and_topics(tmp_path):
+    m = _Msgs(Stores.ROS2_HUMBLE)
+    T = m.T
+    imu = T["sensor_msgs/msg/Imu"](header=m.header(T0, "imu"),
+                                   orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1),
+                                   orientation_covariance=np.zeros(9),
+                                   angular_velocity=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                   angular_velocity_covariance=np.zeros(9),
+                                   linear_acceleration=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=9.8),
+                                   linear_acceleration_covariance=np.zeros(9))
+    tf = T["tf2_msgs/msg/TFMessage"](transforms=[m.transform(T0, "a", "b", [0, 0, 0], [0, 0, 0, 1])])
+    bag = tmp_path / "b"
+    with Writer2(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        _write(w, m, [("/imu", "sensor_msgs/msg/Imu", [(T0, imu)]), ("/tf", "tf2_msgs/msg/TFMessage", [(T0, tf)])])
+    with pytest.raises(OptivibError, match=r"no topic /pose; the bag has: /imu \(sensor_msgs/msg/Imu\), /tf "):
+        read_trajectory(f"{bag}#/pose")
+    with pytest.raises(OptivibError, match=r"message type sensor_msgs/msg/Imu is not supported here"):
+        read_trajectory(f"{bag}#/imu")
+    with pytest.raises(OptivibError, match=r"no chain of transforms from a to c; the frames are: a, b"):
+        read_trajectory(f"{bag}#/tf:a->c")
+    with pytest.raises(OptivibError, match=r"a TF topic needs the chain"):
+        read_trajectory(f"{bag}#/tf")
+    with pytest.raises(OptivibError, match=r"expected PATH#/TOPIC"):
+        read_trajectory(f"{bag}#pose")
+    (tmp_path / "junk.bag").write_bytes(b"not a bag at all" * 10)
+    with pytest.raises(OptivibError, match=r"junk\.bag: cannot read it as a ROS bag"):
+        read_trajectory(f"{tmp_path / 'junk.bag'}#/pose")
