@@ -150,3 +150,59 @@ def test_bad_bags_and_topics(tmp_path):
     (tmp_path / "junk.bag").write_bytes(b"not a bag at all" * 10)
     with pytest.raises(OptivibError, match=r"junk\.bag: cannot read it as a ROS bag"):
         read_trajectory(f"{tmp_path / 'junk.bag'}#/pose")
+
+
+def test_imu_and_joint_states_from_a_bag_as_sensor_tables(tmp_path):
+    """sensor_msgs/Imu and sensor_msgs/JointState read by read_sensor_table (what optivib imu / kinematics
+    use): SI columns, header stamps; joint positions in rad."""
+    from optivib.sensors import read_sensor_table
+
+    m = _Msgs(Stores.ROS2_HUMBLE)
+    T = m.T
+    V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    imu, js = [], []
+    for k in range(200):
+        t = T0 + k / 200.0
+        imu.append((t, T["sensor_msgs/msg/Imu"](
+            header=m.header(t, "imu"), orientation=Q(x=0, y=0, z=0, w=1), orientation_covariance=np.zeros(9),
+            angular_velocity=V3(x=0.0, y=0.01 * k, z=0.0), angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=V3(x=0.1, y=0.0, z=9.81 + np.sin(2 * np.pi * 5 * k / 200)),
+            linear_acceleration_covariance=np.zeros(9))))
+        js.append((t, T["sensor_msgs/msg/JointState"](header=m.header(t, ""), name=["slew", "boom"],
+                                                      position=np.array([0.001 * k, -0.5]), velocity=np.zeros(2),
+                                                      effort=np.zeros(2))))
+    bag = tmp_path / "machine"
+    with Writer2(bag, version=9) as w:
+        _write(w, m, [("/imu", "sensor_msgs/msg/Imu", imu), ("/joint_states", "sensor_msgs/msg/JointState", js)])
+    tab = read_sensor_table(f"{bag}#/imu", kind="imu")
+    # seconds since the epoch in float64 step by 2.4e-7 s (ulp of 1.7e9): 5e-5 of a 5 ms interval
+    assert tab.fs_hz == pytest.approx(200.0, rel=1e-4) and len(tab) == 200
+    assert tab.units["acc_z_m_s2"] == "m/s2" and tab.units["gyro_y_rad_s"] == "rad/s"
+    np.testing.assert_allclose(tab.column("acc_z_m_s2")[50], 9.81 + np.sin(2 * np.pi * 5 * 50 / 200), atol=1e-12)
+    np.testing.assert_allclose(tab.column("gyro_y_rad_s")[10], 0.1, atol=1e-12)
+    enc = read_sensor_table(f"{bag}#/joint_states", kind="encoder")
+    assert list(enc.channels) == ["slew", "boom"] and enc.units["slew"] == "rad"
+    np.testing.assert_allclose(enc.column("slew")[100], 0.1, atol=1e-12)
+    with pytest.raises(OptivibError, match=r"no topic /imu0; the bag has: /imu \(sensor_msgs/msg/Imu\)"):
+        read_sensor_table(f"{bag}#/imu0", kind="imu")
+
+
+def test_euroc_imu_csv_as_a_sensor_table(tmp_path):
+    """EuRoC's imu0/data.csv as published: ns time stamps, w_RS_S_* in rad/s, a_RS_S_* in m/s^2."""
+    from optivib.sensors import read_sensor_table
+
+    f = tmp_path / "data.csv"
+    rows = ["#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],"
+            "a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"]
+    t0 = 1403636579758555392
+    for k in range(100):
+        rows.append(f"{t0 + k * 5_000_000},-0.099134701513277898,0.14730578886832138,0.02722713633111154,"
+                    f"8.1476917083333333,-0.37592158333333331,{-2.4026292499999999 + 0.001 * k}")
+    f.write_text("\n".join(rows) + "\n")
+    tab = read_sensor_table(f, kind="imu")
+    assert list(tab.channels) == ["gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "acc_x_m_s2", "acc_y_m_s2",
+                                  "acc_z_m_s2"]
+    # the ns kept exactly, then float64 s since the epoch: 2.4e-7 s steps, 5e-5 of the 5 ms interval
+    assert tab.fs_hz == pytest.approx(200.0, rel=1e-4) and tab.jitter < 1e-4
+    assert tab.t_s[0] == pytest.approx(1403636579.758555392, abs=3e-7)
+    np.testing.assert_allclose(tab.column("acc_z_m_s2")[10], -2.39262925, atol=1e-12)

@@ -748,7 +748,8 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
     ``path`` may also be ``BAG#TOPIC`` (ROS1 ``.bag``, ROS2 folder, ``.db3``, ``.mcap``; TF topics as
     ``BAG#/tf:PARENT->CHILD``): :func:`optivib.pose._ros.read_ros_trajectory`.
     """
-    from ._ros import read_ros_trajectory, split_ros_spec
+    from ..io._rosbag import split_ros_spec
+    from ._ros import read_ros_trajectory
 
     ros = split_ros_spec(path)
     if ros is not None:

@@ -1,6 +1,6 @@
 """Pose trajectories from ROS recordings: ROS1 ``.bag``, ROS2 bag folders/``.db3``/``.mcap`` (via ``rosbags``).
 
-Selected as ``PATH#TOPIC`` (:func:`split_ros_spec`); for ``tf2_msgs/TFMessage`` topics (``/tf``,
+Selected as ``PATH#TOPIC`` (:func:`optivib.io._rosbag.split_ros_spec`); for ``tf2_msgs/TFMessage`` topics (``/tf``,
 ``/tf_static``) as ``PATH#/tf:PARENT->CHILD``, the chain from ``PARENT`` to ``CHILD`` composed from the
 transforms of the topic (and of ``/tf_static``, read too, when present), links in either direction.
 
@@ -20,78 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
+from ..io._rosbag import ros_messages, stamp_s
 from ._trajectory import Trajectory
 
-__all__ = ["read_ros_trajectory", "split_ros_spec", "ros_messages", "POSE_TYPES"]
+__all__ = ["read_ros_trajectory", "POSE_TYPES"]
 
 log = logging.getLogger(__name__)
 
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
               "nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage")
-_ROS_SUFFIXES = (".bag", ".db3", ".mcap")
-
-
-def split_ros_spec(spec) -> tuple[Path, str, str | None] | None:
-    """``PATH#TOPIC[:PARENT->CHILD]`` as ``(path, topic, chain)``; None when ``spec`` is not one (no ``#``
-    after an existing bag file or ROS2 bag folder)."""
-    s = str(spec)
-    if "#" not in s:
-        return None
-    path, _, rest = s.partition("#")
-    p = Path(path)
-    if not (p.suffix.lower() in _ROS_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file())):
-        return None
-    topic, _, chain = rest.partition(":")
-    if not topic.startswith("/"):
-        raise OptivibError(f"{spec}: expected PATH#/TOPIC (a topic name starts with '/'), got topic {topic!r}")
-    return p, topic, chain or None
-
-
-def _open(path: Path):
-    try:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError:  # pragma: no cover - the extra is installed in the tests
-        raise OptivibError(f"{path}: reading ROS bags needs the rosbags package (pip install 'optivib[ros]')") \
-            from None
-    if not path.exists():
-        raise OptivibError(f"{path}: no such file or folder")
-    try:
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        reader.open()
-    except Exception as e:  # rosbags raises its own per-format errors
-        raise OptivibError(f"{path}: cannot read it as a ROS bag ({type(e).__name__}: {e})") from None
-    return reader
-
-
-def ros_messages(path, topic: str, types) -> tuple[str, list[tuple[int, object]]]:
-    """``(msgtype, [(receive time ns, message), ...])`` of ``topic`` in the bag at ``path``.
-
-    Raises
-    ------
-    OptivibError
-        The topic is not in the bag (listing those it has), or its type is not one of ``types``.
-    """
-    path = Path(path)
-    reader = _open(path)
-    try:
-        conns = [c for c in reader.connections if c.topic == topic]
-        if not conns:
-            have = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})) or "none"
-            raise OptivibError(f"{path}: no topic {topic}; the bag has: {have}")
-        msgtype = conns[0].msgtype
-        if msgtype not in types:
-            raise OptivibError(f"{path}#{topic}: message type {msgtype} is not supported here; expected one of "
-                               f"{', '.join(types)}")
-        return msgtype, [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
-    finally:
-        reader.close()
-
-
-def _stamp(msg, t_recv_ns: int) -> float:
-    st = msg.header.stamp
-    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-    return (ns if ns else t_recv_ns) * 1e-9
 
 
 def _pose_of(msgtype: str, msg):
@@ -139,7 +76,7 @@ def read_ros_trajectory(path, topic: str, *, chain: str | None = None, name: str
         raise OptivibError(f"{path}#{topic}:{chain}: a chain is only for TF topics; {topic} is {msgtype}")
     if not msgs:
         raise OptivibError(f"{path}#{topic}: no messages")
-    t = np.array([_stamp(m, tr) for tr, m in msgs])
+    t = np.array([stamp_s(m, tr) for tr, m in msgs])
     poses = [_pose_of(msgtype, m) for _, m in msgs]
     o = np.argsort(t, kind="stable")
     dup = np.r_[False, np.diff(t[o]) <= 0]
@@ -173,7 +110,7 @@ def _tf_chain(path: Path, topic: str, msgs, chain: str, *, name=None) -> Traject
         for t_recv, m in batch:
             for ts in m.transforms:
                 e = (ts.header.frame_id.strip("/"), ts.child_frame_id.strip("/"))
-                edges.setdefault(e, []).append((_stamp(ts, t_recv), *_pose_of("geometry_msgs/msg/TransformStamped",
+                edges.setdefault(e, []).append((stamp_s(ts, t_recv), *_pose_of("geometry_msgs/msg/TransformStamped",
                                                                               ts)[:2]))
 
     add(msgs)

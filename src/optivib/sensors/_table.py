@@ -312,7 +312,11 @@ def read_sensor_table(path: str | os.PathLike, *, channels=None, time_column: st
         if not channels:
             raise OptivibError(f"{path}: channels is empty; name at least one column")
 
-    reader = _ParquetColumns(path) if path.suffix.lower() in (".parquet", ".pq") else _CsvColumns(path)
+    reader = _reader(path)
+    for name, u in reader.default_units.items():  # ROS joint positions are rad: unless the caller says otherwise
+        units.setdefault(name, u)
+    if time_column not in reader.header and reader.time_column:
+        time_column = reader.time_column  # EuRoC / ROS: the time stamps have a fixed name
     header = reader.header
     if time_column not in header:
         raise OptivibError(f"{path}: no time column {time_column!r}; available: {', '.join(header)}")
@@ -456,11 +460,28 @@ def _unit_of(name: str, units: dict, kind: str, accel_unit: str, gyro_unit: str,
     return None if kind == "imu" else ""
 
 
+def _reader(path: Path) -> "_Columns":
+    """The column reader of ``path``: ``BAG#TOPIC`` (ROS), Parquet by suffix, EuRoC CSV by its header, CSV."""
+    from ..io._rosbag import split_ros_spec
+
+    ros = split_ros_spec(path)
+    if ros is not None:
+        return _RosColumns(*ros)
+    if path.suffix.lower() in (".parquet", ".pq"):
+        return _ParquetColumns(path)
+    csv = _CsvColumns(path)
+    if csv.header and csv.header[0].lstrip().startswith("#timestamp"):
+        return _EurocColumns(csv)
+    return csv
+
+
 class _Columns:
     """What the CSV and Parquet column readers share: a unique header, and the optional ``valid`` column."""
 
     path: Path
     header: list
+    default_units: dict = {}
+    time_column: str | None = None
 
     def _check_unique_header(self) -> None:
         dups = sorted({h for h in self.header if self.header.count(h) > 1})
@@ -515,6 +536,107 @@ class _CsvColumns(_Columns):
 
     def _raw(self, name: str):
         return self.table.text(name)
+
+
+_EUROC_NAMES = {"w": "gyro", "a": "acc"}
+_EUROC_UNITS = {"rad s^-1": "rad_s", "m s^-2": "m_s2"}
+
+
+class _EurocColumns(_Columns):
+    """An EuRoC / ASL CSV (``imu0/data.csv``: ``#timestamp [ns], w_RS_S_x [rad s^-1], ..., a_RS_S_x [m s^-2],
+    ...``): the time as ``t_s`` (from the integer ns, exactly), ``w_*_x`` as ``gyro_x_rad_s``, ``a_*_x`` as
+    ``acc_x_m_s2``; other columns by their name without the unit."""
+
+    time_column = "t_s"
+
+    def __init__(self, csv: _CsvColumns):
+        import re
+
+        self.path, self.csv = csv.path, csv
+        self.raw = {}
+        for j, h in enumerate(csv.header):
+            m = re.fullmatch(r"\s*([A-Za-z])_\w*_([xyz])\s*\[([^]]*)\]\s*", h)
+            if j == 0:
+                name = "t_s"
+            elif m and m.group(1) in _EUROC_NAMES and m.group(3).strip() in _EUROC_UNITS:
+                name = f"{_EUROC_NAMES[m.group(1)]}_{m.group(2)}_{_EUROC_UNITS[m.group(3).strip()]}"
+            else:
+                name = h.split("[")[0].strip()
+            self.raw[name] = h
+        self.header = list(self.raw)
+        self._check_unique_header()
+
+    def parse(self, names) -> None:
+        self.csv.parse([self.raw[n] for n in names if n != "t_s"])
+
+    def where(self, i: int) -> str:
+        return self.csv.where(i)
+
+    def cell(self, name: str, i: int) -> str:
+        return self.csv.cell(self.raw[name], i)
+
+    def floats(self, name: str) -> np.ndarray:
+        if name != "t_s":
+            return self.csv.floats(self.raw[name])
+        text = self.csv._raw(self.raw["t_s"])
+        ns = np.empty(len(text), dtype=np.int64)
+        for i, c in enumerate(text):
+            try:
+                ns[i] = int(str(c).strip())
+            except ValueError:
+                raise OptivibError(f"{self.path} {self.where(i)}: column {self.raw['t_s']!r} is {str(c).strip()!r}, "
+                                   "expected an integer time stamp in ns") from None
+        return ns * 1e-9
+
+    def _raw(self, name: str):
+        return self.csv._raw(self.raw[name])
+
+
+class _RosColumns(_Columns):
+    """``sensor_msgs/Imu`` (``acc_x_m_s2`` .. ``gyro_z_rad_s``) or ``sensor_msgs/JointState`` (one column
+    per joint position, rad unless ``units`` says m) of a bag topic, as columns; ``t_s`` the header stamps."""
+
+    time_column = "t_s"
+
+    def __init__(self, bag: Path, topic: str, chain):
+        from ..io._rosbag import ros_messages, stamp_s
+
+        spec = f"{bag}#{topic}"
+        self.path = Path(spec)
+        if chain:
+            raise OptivibError(f"{spec}:{chain}: a chain is only for TF topics")
+        msgtype, msgs = ros_messages(bag, topic, ("sensor_msgs/msg/Imu", "sensor_msgs/msg/JointState"))
+        if not msgs:
+            raise OptivibError(f"{spec}: no messages")
+        t = np.array([stamp_s(m, tr) for tr, m in msgs])
+        o = np.argsort(t, kind="stable")
+        msgs = [msgs[k][1] for k in o]
+        cols = {"t_s": t[o]}
+        if msgtype == "sensor_msgs/msg/Imu":
+            for ax in "xyz":
+                cols[f"acc_{ax}_m_s2"] = np.array([getattr(m.linear_acceleration, ax) for m in msgs], float)
+            for ax in "xyz":
+                cols[f"gyro_{ax}_rad_s"] = np.array([getattr(m.angular_velocity, ax) for m in msgs], float)
+        else:
+            names = list(dict.fromkeys(n for m in msgs for n in m.name))
+            for n in names:
+                cols[n] = np.array([float(m.position[list(m.name).index(n)]) if n in m.name else np.nan
+                                    for m in msgs], float)
+            self.default_units = {n: "rad" for n in names}
+        self.cols, self.header = cols, list(cols)
+        self._check_unique_header()
+
+    def where(self, i: int) -> str:
+        return f"message {i + 1}"
+
+    def cell(self, name: str, i: int) -> str:
+        return repr(float(self.cols[name][i]))
+
+    def floats(self, name: str) -> np.ndarray:
+        return self.cols[name]
+
+    def _raw(self, name: str):
+        return [str(v) for v in self.cols[name]]
 
 
 class _ParquetColumns(_Columns):
