@@ -32,11 +32,12 @@ def _run(args, capsys):
 
 
 def test_reference_csv_against_the_truth(files, tmp_path, capsys):
+    """The paper's construction: its vibration part is the IMU's band-passed displacement."""
     f, motion, c = files
     out = tmp_path / "ref.csv"
     code, stdout, err = _run(["reference", "--encoders", str(f["encoders"]), "--imu", str(f["imu"]),
                               "--model", "concrete-pump", "--band", "1", "30", "--stationary", "0.1", "0.9",
-                              "--mount-rpy-deg", "-90", "0", "0", "-o", str(out)], capsys)
+                              "--mount-rpy-deg", "-90", "0", "0", "--method", "paper", "-o", str(out)], capsys)
     assert code == 0, err
     with open(out, newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -53,6 +54,34 @@ def test_reference_csv_against_the_truth(files, tmp_path, capsys):
     assert np.sqrt(np.mean((z_vib[sel] - true_vib[sel]) ** 2)) < 0.1 * np.sqrt(np.mean(true_vib[sel] ** 2))
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["rotated"] is True and side["model"] == "concrete-pump" and side["samples"] == len(rows)
+    assert side["method"] == "paper"
+
+
+def _z_error_mm(path, motion):
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["t_s"]) for r in rows])
+    z = np.array([float(r["Z_mm"]) for r in rows])
+    sel = (t > 1.0) & (t < t[-1] - 1.0)  # a second from the ends: the filters' edges
+    return float(np.sqrt(np.mean((z - motion.position_m(t)[:, 2] * 1000.0)[sel] ** 2)))
+
+
+def test_complementary_is_the_default_and_removes_the_encoder_noise(files, tmp_path, capsys):
+    """The default: the encoders' noise (0.5 mm per sample here) stays only below the crossover, so the
+    total error falls well below the paper's, whose rigid part carries all of it."""
+    f, motion, c = files
+    args = ["reference", "--encoders", str(f["encoders"]), "--imu", str(f["imu"]), "--model", "concrete-pump",
+            "--band", "1", "30", "--stationary", "0.1", "0.9", "--mount-rpy-deg", "-90", "0", "0"]
+    code, stdout, err = _run(args + ["-o", str(tmp_path / "c.csv")], capsys)
+    assert code == 0, err
+    assert "complementary, crossover" in stdout
+    side = json.loads((tmp_path / "c.json").read_text())
+    assert side["method"] == "complementary" and len(side["crossover_hz"]) == 3
+    assert _run(args + ["--method", "paper", "-o", str(tmp_path / "p.csv")], capsys)[0] == 0
+    e_c, e_p = _z_error_mm(tmp_path / "c.csv", motion), _z_error_mm(tmp_path / "p.csv", motion)
+    assert e_c < 0.5 * e_p, (e_c, e_p)
+    code, _, err = _run(args + ["--no-rotation", "-o", str(tmp_path / "x.csv")], capsys)
+    assert code == 1 and "--no-rotation" in err and "--method paper" in err
 
 
 @pytest.mark.parametrize("args, message", [

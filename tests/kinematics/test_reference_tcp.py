@@ -51,7 +51,7 @@ def boom():
 
 def test_reference_recovers_rigid_and_vibration(boom):
     chain, motion, enc, imu = boom
-    ref = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9),
+    ref = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9), method="paper",
                         mount_rpy_deg=(-90.0, 0.0, 0.0))
     assert ref.rotated and ref.within_limits.all()
     true_rigid = motion.rigid_m(ref.t_s)
@@ -77,9 +77,10 @@ def test_reference_recovers_rigid_and_vibration(boom):
 
 def test_rotation_into_the_world_frame_matters(boom):
     chain, motion, enc, imu = boom
-    rot = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9),
+    rot = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9), method="paper",
                         mount_rpy_deg=(-90.0, 0.0, 0.0))
-    raw = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9), rotate=False)
+    raw = reference_tcp(enc, imu, chain, band_hz=(1.0, 30.0), stationary_s=(0.1, 0.9), rotate=False,
+                        method="paper")
     assert not raw.rotated
     true_vib = _vib(rot.t_s)[:, 2]
     sel = (rot.t_s > 1.5) & (rot.t_s < 8.0)
@@ -101,3 +102,80 @@ def test_errors_name_the_missing_columns(boom):
                           valid=imu.valid, reason=imu.reason, fs_hz=500.0, jitter=0.0, gaps=())
     with pytest.raises(OptivibError, match="do not overlap in time"):
         reference_tcp(enc, shifted, chain, band_hz=(1.0, 30.0))
+
+
+# -- the complementary reference: start-stop moves, four modes 2-25 Hz, 16-bit encoders, IMU noise 0.02 m/s^2 ----
+SS_MODES = ((2.3, 0.03, 0.004), (6.1, 0.02, 0.002), (13.7, 0.02, 0.001), (24.2, 0.015, 0.0004))
+SS_STOPS = (3.5, 7.0, 10.5)
+
+
+def _ss_vib(t, deriv=False):
+    """Each stop excites the four modes again (a hydraulic stop is a shock): damped sines, some horizontal."""
+    t = np.asarray(t, float)
+    z = np.zeros_like(t)
+    for ts in SS_STOPS:
+        tau = np.clip(t - ts, 0, None)
+        for f, zeta, a in SS_MODES:
+            w = 2 * np.pi * f
+            wd = w * math.sqrt(1 - zeta * zeta)
+            e = np.exp(-zeta * w * tau)
+            v = a * e * ((-zeta * w) * np.sin(wd * tau) + wd * np.cos(wd * tau)) if deriv else a * e * np.sin(wd * tau)
+            z += np.where(t >= ts, v, 0.0)
+    return np.column_stack([0.3 * z, 0.1 * z, z])
+
+
+@pytest.fixture(scope="module")
+def start_stop():
+    chain = load_model("concrete-pump")
+    q0 = np.deg2rad([10.0, 40.0, -80.0, 60.0])
+    d1 = solve_joint_step(chain, q0, [0.3, 0.0, 0.8])
+    d2 = solve_joint_step(chain, q0 + d1, [-0.2, 0.1, -0.5])
+    d3 = solve_joint_step(chain, q0 + d1 + d2, [0.1, -0.1, 0.4])
+    motion = BoomMotion(chain, q0, d1, 2.0, 3.5, _ss_vib, lambda t: _ss_vib(t, True),
+                        more_moves=((5.5, 7.0, d2), (9.0, 10.5, d3)))
+    rec = sensor_recordings(motion, 0.0, 14.0, mount=mount_rotation((-90.0, 0.0, 0.0)), seed=5,
+                            accel_noise_m_s2=0.02)  # encoder noise 0.002 deg (~0.4 LSB) before quantisation
+    e, i = rec["encoders"], rec["imu"]
+    step = 2 * np.pi / 2 ** 16
+    q = np.round(e["q_rad"] / step) * step  # 16-bit encoders
+    n = chain.joint_names
+    enc = SensorTable(path="enc.csv", t_s=e["t_s"], channels={k: q[:, j] for j, k in enumerate(n)},
+                      units={k: "rad" for k in n}, valid=np.ones(e["t_s"].size, bool),
+                      reason=np.full(e["t_s"].size, "ok"), fs_hz=1000.0, jitter=0.0, gaps=())
+    imu = SensorTable(path="imu.csv", t_s=i["t_s"],
+                      channels={a: i["f_m_s2"][:, j] for j, a in enumerate(("ax", "ay", "az"))},
+                      units={a: "m/s2" for a in ("ax", "ay", "az")}, valid=np.ones(i["t_s"].size, bool),
+                      reason=np.full(i["t_s"].size, "ok"), fs_hz=500.0, jitter=0.0, gaps=())
+    return chain, motion, enc, imu
+
+
+def test_complementary_reference_counts_nothing_twice(start_stop):
+    """Issue 14's goal: Z RMS error against truth <= 0.3 mm (measured 0.19); the paper's construction on the
+    same record counts the moves' content inside 0.5-40 Hz twice (measured 21.6 mm)."""
+    chain, motion, enc, imu = start_stop
+    out = {}
+    for method in ("complementary", "paper"):
+        ref = reference_tcp(enc, imu, chain, band_hz=(0.5, 40.0), stationary_s=(0.2, 1.8),
+                            mount_rpy_deg=(-90.0, 0.0, 0.0), method=method)
+        inner = (ref.t_s > 2.0) & (ref.t_s < 12.0)  # 2 s from the record ends (the filters' edges)
+        err = (ref.xyz_m - motion.position_m(ref.t_s))[inner]
+        out[method] = (np.sqrt(np.mean(err ** 2, axis=0)), ref)
+    rms_c, ref_c = out["complementary"]
+    rms_p, _ = out["paper"]
+    assert rms_c[2] <= 0.3e-3, rms_c
+    assert rms_p[2] > 10 * rms_c[2], (rms_p, rms_c)
+    s = ref_c.settings
+    # the crossover from the sensors' noise lies above 0.5 Hz here, so it is capped at the band's low edge
+    assert s["crossover_hz"] == [0.5, 0.5, 0.5] and s["crossover_from"].startswith("sensor noise")
+    # the accelerometer's noise density: 0.02 m/s^2 white at 500 Hz = 0.02 / sqrt(250), within 10 %
+    np.testing.assert_allclose(s["accel_noise_density_m_s2_rthz"], 0.02 / np.sqrt(250), rtol=0.1)
+    # the predicted sigma is the right size: within a factor 2 of the measured RMS on Z (0.12 vs 0.19 mm)
+    assert 0.5 < s["predicted_sigma_m"][2] / rms_c[2] < 2.0
+
+
+def test_complementary_needs_three_rotated_axes(start_stop):
+    from optivib import OptivibError
+
+    chain, motion, enc, imu = start_stop
+    with pytest.raises(OptivibError, match="three accelerometer axes rotated"):
+        reference_tcp(enc, imu, chain, band_hz=(0.5, 40.0), rotate=False)

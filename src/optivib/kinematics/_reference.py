@@ -1,5 +1,23 @@
 """The contact-sensor reference of the TCP: rigid pose from the joint encoders plus IMU vibration.
 
+Two constructions (``method``):
+
+* ``"complementary"`` (default): the encoders carry the low frequencies and the IMU the high ones,
+  through one crossover ``f_c``, so that nothing is counted twice::
+
+      x = r + (LP_hi r - r) + II[B (a - r'')],    B = band-pass (f_c, hi),  II = double integration
+
+  i.e. ``x = (LP_hi - B) r + II[B a]``: the rigid FK position ``r`` low-passed at ``f_c`` (its
+  part above ``f_c`` is removed by subtracting the FK-predicted acceleration ``r''`` from the
+  IMU's before integrating) plus the IMU's displacement above ``f_c``.  ``f_c`` is where the two
+  sensors' displacement noise spectra cross: encoder noise ``S_e`` (quantisation x lever arm,
+  white) against ``n_a^2 / (2 pi f)^4`` of the accelerometer's noise density ``n_a``, both
+  measured in the stationary interval (or given); the predicted sigma of the result is written
+  with it.
+* ``"paper"``: Yang et al.'s ``x = r + II[BP a]`` (below).  On a boom whose rigid moves have content
+  inside the IMU band (start-stop moves), the rigid motion there is counted twice: once in ``r``,
+  once in the IMU's acceleration.
+
 Yang et al. (Section 4.3) add the rigid TCP displacement from the encoders
 and the kinematic model (no vibration in it: the encoders measure the
 joints, not the bending of the booms) to the vibration displacement from the
@@ -28,9 +46,11 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["REFERENCE_COLUMNS", "ReferenceTCP", "imu_world_acceleration", "reference_tcp", "write_reference_rows"]
+__all__ = ["REFERENCE_COLUMNS", "ReferenceTCP", "imu_world_acceleration", "reference_tcp", "write_reference_rows",
+           "METHODS"]
 
 G_M_S2 = 9.80665
+METHODS = ("complementary", "paper")
 
 
 @dataclass(frozen=True)
@@ -136,7 +156,8 @@ def imu_world_acceleration(encoders, imu, chain, *, axes=("ax", "ay", "az"), sta
 
 def reference_tcp(encoders, imu, chain, *, band_hz: tuple[float, float], axes=("ax", "ay", "az"),
                   stationary_s: tuple[float, float] | None = None, imu_link: int | None = None,
-                  mount_rpy_deg=(0.0, 0.0, 0.0), order: int = 4, rotate: bool = True) -> ReferenceTCP:
+                  mount_rpy_deg=(0.0, 0.0, 0.0), order: int = 4, rotate: bool = True,
+                  method: str = "complementary", crossover_hz: float | None = None) -> ReferenceTCP:
     """Rigid TCP from encoders plus IMU vibration, on the encoder time base.
 
     Parameters
@@ -158,9 +179,16 @@ def reference_tcp(encoders, imu, chain, *, band_hz: tuple[float, float], axes=("
         default: the last link, before the tool transform).
     mount_rpy_deg : (3,)
         The IMU's rotation on that link (:func:`optivib.sensors.mount_rotation`).
+    method : {"complementary", "paper"}
+        See the module docstring.  ``"complementary"`` needs three axes rotated into the world frame;
+        ``band_hz``'s high edge is its upper limit, its low edge is replaced by the crossover.
+    crossover_hz : float, optional
+        ``"complementary"``: the crossover (default: from the sensors' noise).
     """
     from ..sensors import integrate_displacement, static_interval
 
+    if method not in METHODS:
+        raise OptivibError(f"method {method!r}: expected one of {', '.join(METHODS)}")
     axes = list(axes)
     _check_columns(encoders, imu, chain, axes)
     t_enc, q = _joints(encoders, chain)
@@ -172,6 +200,12 @@ def reference_tcp(encoders, imu, chain, *, band_hz: tuple[float, float], axes=("
                            f"({imu.t_s[0]:.3f}-{imu.t_s[-1]:.3f} s) do not overlap in time")
     t_imu = imu.t_s
     rotated = bool(rotate and len(axes) == 3)
+    if method == "complementary":
+        if not rotated:
+            raise OptivibError("the complementary reference needs three accelerometer axes rotated into the world "
+                               "frame (--axis ax ay az, without --no-rotation); --method paper takes one axis")
+        return _complementary(encoders, imu, chain, t_enc, q, poses, band_hz, axes, stationary_s, imu_link,
+                              mount_rpy_deg, order, crossover_hz, (t0, t1))
     if rotated:
         a_world, _, st = imu_world_acceleration(encoders, imu, chain, axes=axes, stationary_s=stationary_s,
                                                 imu_link=imu_link, mount_rpy_deg=mount_rpy_deg)
@@ -186,13 +220,143 @@ def reference_tcp(encoders, imu, chain, *, band_hz: tuple[float, float], axes=("
     t_out = t_enc[sel]
     vib_out = _interp_rows(t_out, t_imu, vib)
     rig = rigid[sel]
-    settings = dict(model=chain.name, band_hz=list(band_hz), order=order, axes=axes, rotated=rotated,
+    settings = dict(method="paper", model=chain.name, band_hz=list(band_hz), order=order, axes=axes, rotated=rotated,
                     imu_link=imu_link, mount_rpy_deg=list(mount_rpy_deg),
                     stationary_s=[st.t0_s, st.t1_s], stationary_detected=bool(st.detected),
                     encoder_rate_hz=encoders.fs_hz, imu_rate_hz=imu.fs_hz,
                     time_base="encoder samples inside the IMU's span; IMU vibration interpolated (linear)")
     return ReferenceTCP(t_s=t_out, xyz_m=rig + vib_out, xyz_rigid_m=rig, xyz_vib_m=vib_out,
                         within_limits=poses.within_limits[sel], rotated=rotated, settings=settings)
+
+
+def _second_difference(x: np.ndarray, dt: float) -> np.ndarray:
+    """``x''`` by the central second difference of ``x`` held at its end values beyond the record (at rest),
+    per column: exactly the sequence whose ``G`` response cancels ``H x`` (an end sample copied instead
+    would put an impulse of the encoders' noise into the double integration)."""
+    xp = np.pad(x, ((1, 1), (0, 0)), mode="edge")
+    return (xp[2:] - 2 * xp[1:-1] + xp[:-2]) / dt ** 2
+
+
+def _encoder_position_noise_m(chain, t_enc, q, st, rigid) -> tuple[np.ndarray, dict]:
+    """Per world axis, the TCP position noise the encoders give (m): the larger of the rigid position's
+    scatter at rest and the quantisation (each joint's smallest step, through the FK Jacobian)."""
+    rest = (t_enc >= st.t0_s) & (t_enc <= st.t1_s)
+    scatter = rigid[rest].std(axis=0) if rest.sum() > 10 else np.zeros(3)
+    qm = np.median(q[rest] if rest.any() else q, axis=0)
+    var_q = np.zeros(3)
+    steps = []
+    for j in range(q.shape[1]):
+        d = np.abs(np.diff(q[:, j]))
+        step = float(d[d > 0].min()) if np.any(d > 0) else 0.0
+        steps.append(step)
+        h = 1e-7
+        e = np.eye(q.shape[1])[j]
+        J = (chain.fk((qm + h * e)[None]).position_m[0] - chain.fk((qm - h * e)[None]).position_m[0]) / (2 * h)
+        var_q += (J * step) ** 2 / 12.0
+    sigma = np.sqrt(np.maximum(scatter ** 2, var_q))
+    return sigma, {"encoder_steps_rad": steps, "encoder_scatter_at_rest_m": scatter.tolist(),
+                   "encoder_quantisation_m": np.sqrt(var_q).tolist()}
+
+
+def _complementary_filters(fc_hz: float, fs_hz: float, order: int):
+    """Second-order sections of ``G = H / s^2`` and ``H`` (Butterworth high-pass of ``order`` at ``fc_hz``,
+    analog, by the bilinear transform): ``H`` backward after ``G`` forward is ``|H|^2 / (i w)^2``, zero
+    phase.  (Sections, not polynomials: the poles sit within 1e-2 of z = 1.)"""
+    from scipy.signal import bilinear_zpk, butter, zpk2sos
+
+    if order < 2:
+        raise OptivibError(f"order {order}: the complementary filter needs a high-pass of order >= 2")
+    z, p, k = butter(order, 2 * np.pi * fc_hz, btype="highpass", analog=True, output="zpk")
+    # H = k s^n / prod(s - p); G = H / s^2 has two zeros at s = 0 fewer
+    G = zpk2sos(*bilinear_zpk(np.zeros(order - 2), p, k, fs_hz))
+    H = zpk2sos(*bilinear_zpk(np.zeros(order), p, k, fs_hz))
+    return G, H
+
+
+def _complementary(encoders, imu, chain, t_enc, q, poses, band_hz, axes, stationary_s, imu_link, mount_rpy_deg,
+                   order, crossover_hz, span) -> ReferenceTCP:
+    """The complementary construction (module docstring), on the encoder time base inside ``span``."""
+    from scipy.signal import butter, resample_poly, sosfilt, sosfiltfilt, sosfreqz
+
+    a_world, _, st = imu_world_acceleration(encoders, imu, chain, axes=axes, stationary_s=stationary_s,
+                                            imu_link=imu_link, mount_rpy_deg=mount_rpy_deg)
+    t_imu, fs, fs_enc = imu.t_s, float(imu.fs_hz), float(encoders.fs_hz)
+    rigid = poses.position_m
+    lo, hi = float(band_hz[0]), float(band_hz[1])
+    # the rigid TCP at the IMU times: the encoder series low-passed below the IMU's Nyquist first
+    up, down = _ratio(fs, fs_enc)
+    r_dec = resample_poly(rigid - rigid[0], up, down, axis=0, padtype="line") + rigid[0]
+    t_dec = t_enc[0] + np.arange(r_dec.shape[0]) * (down / up) / fs_enc
+    r_imu = _interp_rows(t_imu, t_dec, r_dec)
+    # the sensors' noise, from the stationary interval (or the encoders' quantisation)
+    rest = (t_imu >= st.t0_s) & (t_imu <= st.t1_s)
+    n_a = a_world[rest].std(axis=0) / np.sqrt(fs / 2.0)  # m/s^2/sqrt(Hz), white
+    sig_e, enc_info = _encoder_position_noise_m(chain, t_enc, q, st, rigid)
+    S_e = sig_e ** 2 / (fs_enc / 2.0)  # m^2/Hz, white up to the encoders' Nyquist
+    f_floor = 2.0 / (t_imu[-1] - t_imu[0])  # two cycles over the record
+    if crossover_hz is None:
+        # where the displacement noise spectra cross, per axis - but never above the band's low edge: below
+        # the crossover the encoders carry the motion, and they do not see the vibration
+        f_noise = (n_a ** 2 / np.maximum(S_e, 1e-30)) ** 0.25 / (2 * np.pi)
+        fc = np.clip(f_noise, f_floor, lo)
+        how = "sensor noise" if np.all(f_noise <= lo) else "sensor noise, capped at the band's low edge"
+    else:
+        f_noise = np.full(3, np.nan)
+        fc = np.full(3, float(crossover_hz))
+        if not (0 < crossover_hz < 0.5 * fs):
+            raise OptivibError(f"crossover {crossover_hz:g} Hz: expected 0 < crossover < the IMU's Nyquist "
+                               f"{0.5 * fs:g} Hz")
+        how = "given"
+    # x = r + H_backward(G_forward(a - r'')): r low-passed and the IMU's displacement high-passed at fc,
+    # exactly complementary (the rigid acceleration removed from the IMU's is r's own content above fc)
+    d = a_world - _second_difference(r_imu, 1.0 / fs)
+    x_imu = np.empty_like(r_imu)
+    # and band-limited to the band's high edge (zero phase): above it the encoders' noise would pass
+    sos_lp = butter(order, min(hi, 0.45 * fs), btype="lowpass", fs=fs, output="sos")
+    f = np.linspace(1e-3, fs / 2, 20000)
+    df = f[1] - f[0]
+    var = []
+    for j in range(3):
+        G, H = _complementary_filters(float(fc[j]), fs, order)
+        y = sosfilt(G, d[:, j])
+        x_imu[:, j] = r_imu[:, j] + sosfilt(H, y[::-1])[::-1]
+        # predicted sigma: encoder noise through (1 - |H|^2 cos^2(w T / 2)) |LP|^2 (the discrete second
+        # difference against the bilinear s^2), accelerometer noise through |H|^2 |LP|^2 / w^2
+        _, h = sosfreqz(H, worN=f, fs=fs)
+        _, lp = sosfreqz(sos_lp, worN=f, fs=fs)
+        H2, LP2 = np.abs(h) ** 2, np.abs(lp) ** 2
+        Le = (1 - H2 * np.cos(np.pi * f / fs) ** 2) * LP2
+        var.append(float(np.sum(Le ** 2 * S_e[j] + (H2 * LP2) ** 2 * n_a[j] ** 2 / (2 * np.pi * f) ** 4) * df))
+    x_imu = sosfiltfilt(sos_lp, x_imu - x_imu[0], axis=0) + x_imu[0]
+    # and the orientation the encoders give the IMU: its error tilts gravity into the acceleration, an offset
+    # that changes with each move (quantisation), double-integrated above fc: ~ g sigma_theta / (2 pi fc)^2
+    rest_e = (t_enc >= st.t0_s) & (t_enc <= st.t1_s)
+    var_theta = sum(s_ ** 2 / 12.0 for s_ in enc_info["encoder_steps_rad"]) + (
+        float(np.sum(q[rest_e].var(axis=0))) if rest_e.sum() > 10 else 0.0)
+    sig_tilt = G_M_S2 * np.sqrt(var_theta) / (2 * np.pi * fc) ** 2
+    var = [v + float(st_) ** 2 for v, st_ in zip(var, sig_tilt)]
+    t0, t1 = span
+    sel = (t_enc >= t0) & (t_enc <= t1)
+    t_out = t_enc[sel]
+    x_out = _interp_rows(t_out, t_imu, x_imu)
+    rig = rigid[sel]
+    settings = dict(method="complementary", model=chain.name, band_hz=[lo, hi], crossover_hz=fc.tolist(),
+                    crossover_from=how, noise_crossover_hz=f_noise.tolist(), order=order, axes=axes, rotated=True,
+                    imu_link=imu_link, mount_rpy_deg=list(mount_rpy_deg), stationary_s=[st.t0_s, st.t1_s],
+                    stationary_detected=bool(st.detected), encoder_rate_hz=fs_enc, imu_rate_hz=fs,
+                    accel_noise_density_m_s2_rthz=n_a.tolist(), encoder_position_noise_m=sig_e.tolist(),
+                    predicted_sigma_m=np.sqrt(var).tolist(), tilt_sigma_m=sig_tilt.tolist(), **enc_info,
+                    time_base="encoder samples inside the IMU's span; the combination interpolated (linear)")
+    return ReferenceTCP(t_s=t_out, xyz_m=x_out, xyz_rigid_m=rig, xyz_vib_m=x_out - rig,
+                        within_limits=poses.within_limits[sel], rotated=True, settings=settings)
+
+
+def _ratio(fs_out: float, fs_in: float) -> tuple[int, int]:
+    """``(up, down)`` with ``fs_in * up / down`` = ``fs_out`` (to 1e-6), small integers."""
+    from fractions import Fraction
+
+    fr = Fraction(fs_out / fs_in).limit_denominator(1000)
+    return fr.numerator, fr.denominator
 
 
 REFERENCE_COLUMNS = ("t_s", "X_mm", "Y_mm", "Z_mm", "X_rigid_mm", "Y_rigid_mm", "Z_rigid_mm", "X_vib_mm",

@@ -113,7 +113,10 @@ def run_sensor_demo(config, out: Path, targets_csv: Path, *, seed: int = 0) -> S
     rest = (-0.45 + off, c.motion_start_s - 0.05 + off)
     ref = reference_tcp(enc, imu, chain, band_hz=c.imu_band_hz, stationary_s=rest,
                         mount_rpy_deg=c.imu_mount_rpy_deg)
-    raw = reference_tcp(enc, imu, chain, band_hz=c.imu_band_hz, stationary_s=rest, rotate=False)
+    # the paper's construction, IMU axes rotated and as measured: what the IMU's axes see of the vibration
+    rot = reference_tcp(enc, imu, chain, band_hz=c.imu_band_hz, stationary_s=rest,
+                        mount_rpy_deg=c.imu_mount_rpy_deg, method="paper")
+    raw = reference_tcp(enc, imu, chain, band_hz=c.imu_band_hz, stationary_s=rest, rotate=False, method="paper")
     files["reference"] = out / "reference.csv"
     with atomic_write(files["reference"]) as f:
         write_reference_rows(f, ref)
@@ -166,7 +169,7 @@ def run_sensor_demo(config, out: Path, targets_csv: Path, *, seed: int = 0) -> S
     tv = ref.t_s - off
     sel = (tv > c.motion_stop_s + 0.5) & (tv < c.duration_s - 0.5)
     true_ref_vib = motion.vibration(tv[sel])[:, 2] * 1000.0
-    vib = {"rotated": _rms_about_mean(ref.xyz_vib_m[sel, 2] * 1000.0 - true_ref_vib),
+    vib = {"rotated": _rms_about_mean(rot.xyz_vib_m[sel, 2] * 1000.0 - true_ref_vib),
            "raw": _rms_about_mean(raw.xyz_vib_m[sel, 2] * 1000.0 - true_ref_vib),
            "vibration_rms": float(np.sqrt(np.mean(true_ref_vib ** 2))) if true_ref_vib.size else float("nan")}
     files["fused"] = out / "fused.csv"

@@ -2,7 +2,7 @@
 
 The rigid motion comes from the joints: ``q(t) = q0 + s(u) dq`` with the
 minimum-jerk profile ``s(u) = 10u^3 - 15u^4 + 6u^5`` between ``t1`` and
-``t2``, ``dq`` solved (Gauss-Newton on the forward kinematics) so that the
+``t2`` (and as many further start-stop moves ``(t1, t2, dq)`` as given), ``dq`` solved (Gauss-Newton on the forward kinematics) so that the
 TCP moves by a given step.  The vibration is a world-frame displacement
 added to it (the bending of the booms, which the encoders do not see).
 
@@ -77,6 +77,8 @@ class BoomMotion:
         ``t_s (n,) -> (n, 3)`` world displacement of the TCP, m.
     vibration_velocity : callable
         Its time derivative, ``(n, 3)`` m/s.
+    more_moves : tuple of (t1_s, t2_s, dq_rad)
+        Further start-stop moves, each minimum-jerk, added to the first.
     """
 
     chain: object
@@ -86,20 +88,33 @@ class BoomMotion:
     t2_s: float
     vibration: Callable[[np.ndarray], np.ndarray]
     vibration_velocity: Callable[[np.ndarray], np.ndarray]
+    more_moves: tuple = ()
 
-    def _s(self, t):
-        u = np.clip((np.asarray(t, float) - self.t1_s) / (self.t2_s - self.t1_s), 0.0, 1.0)
+    def _moves(self):
+        return ((self.t1_s, self.t2_s, np.asarray(self.dq_rad, float)),
+                *((float(a), float(b), np.asarray(d, float)) for a, b, d in self.more_moves))
+
+    @staticmethod
+    def _s(t, t1, t2):
+        u = np.clip((np.asarray(t, float) - t1) / (t2 - t1), 0.0, 1.0)
         return 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5
 
-    def _ds(self, t):
-        T = self.t2_s - self.t1_s
-        u = (np.asarray(t, float) - self.t1_s) / T
+    @staticmethod
+    def _ds(t, t1, t2):
+        T = t2 - t1
+        u = (np.asarray(t, float) - t1) / T
         inside = (u > 0) & (u < 1)
         return np.where(inside, (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T, 0.0)
 
     def joints(self, t_s) -> np.ndarray:
         """Joint angles ``(n, n_joints)``, rad."""
-        return self.q0_rad[None] + self._s(t_s)[:, None] * self.dq_rad[None]
+        t = np.asarray(t_s, float)
+        return self.q0_rad[None] + sum(self._s(t, a, b)[:, None] * d[None] for a, b, d in self._moves())
+
+    def joint_rates(self, t_s) -> np.ndarray:
+        """Joint rates ``(n, n_joints)``, rad/s."""
+        t = np.asarray(t_s, float)
+        return sum(self._ds(t, a, b)[:, None] * d[None] for a, b, d in self._moves())
 
     def rigid_m(self, t_s) -> np.ndarray:
         """Rigid TCP position (world), ``(n, 3)`` m."""
@@ -112,13 +127,11 @@ class BoomMotion:
     def velocity_m_s(self, t_s) -> np.ndarray:
         """TCP velocity ``(n, 3)`` m/s: rigid part by the chain rule (central differences of FK in q)."""
         t = np.asarray(t_s, float)
-        q = self.joints(t)
+        q, qd = self.joints(t), self.joint_rates(t)
         h = 1e-6
-        # d/dt FK(q0 + s(t) dq) = dFK/ds * s'(t), dFK/ds by a central difference along dq
-        qp = q + h * self.dq_rad[None]
-        qm = q - h * self.dq_rad[None]
-        dpos_ds = (self.chain.fk(qp).position_m - self.chain.fk(qm).position_m) / (2 * h)
-        return dpos_ds * self._ds(t)[:, None] + self.vibration_velocity(t)
+        # d/dt FK(q(t)) = dFK/dq q'(t): a central difference along q'
+        dpos = (self.chain.fk(q + h * qd).position_m - self.chain.fk(q - h * qd).position_m) / (2 * h)
+        return dpos + self.vibration_velocity(t)
 
     def link_rotation(self, t_s, link: int = -1) -> np.ndarray:
         """Orientation ``(n, 3, 3)`` (world <- link) of a link frame of the chain."""
