@@ -206,3 +206,31 @@ def test_euroc_imu_csv_as_a_sensor_table(tmp_path):
     assert tab.fs_hz == pytest.approx(200.0, rel=1e-4) and tab.jitter < 1e-4
     assert tab.t_s[0] == pytest.approx(1403636579.758555392, abs=3e-7)
     np.testing.assert_allclose(tab.column("acc_z_m_s2")[10], -2.39262925, atol=1e-12)
+
+
+def test_optivib_fuse_reads_topics_of_a_bag(tmp_path, capsys):
+    """``optivib fuse BAG#/est --reference BAG#/gt``: the command line takes the topics directly."""
+    from optivib.cli.main import main
+
+    m = _Msgs(Stores.ROS2_HUMBLE)
+    T = m.T
+    rng = np.random.default_rng(9)
+    gt, est = [], []
+    for k in range(N):
+        t, p, q = _truth(k)
+        gt.append((t, T["geometry_msgs/msg/PoseStamped"](header=m.header(t, "world"), pose=m.pose(p, q))))
+        dq = Rotation.from_rotvec(rng.normal(scale=1e-3, size=3))
+        est.append((t, T["geometry_msgs/msg/PoseStamped"](
+            header=m.header(t, "world"), pose=m.pose(p + rng.normal(scale=1e-3, size=3),
+                                                     (dq * Rotation.from_quat(q)).as_quat()))))
+    with Writer2(tmp_path / "run", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        _write(w, m, [("/gt", "geometry_msgs/msg/PoseStamped", gt), ("/est", "geometry_msgs/msg/PoseStamped", est)])
+    bag = tmp_path / "run"
+    out = tmp_path / "out"
+    assert main(["fuse", f"{bag}#/est", "--reference", f"{bag}#/gt", "-o", str(out)]) == 0, capsys.readouterr().err
+    import json
+
+    ev = json.loads((out / "errors.json").read_text())["evaluation"]
+    assert ev[0]["name"] == "est" and ev[0]["pairs"] == N
+    # APE of 1 mm per axis noise: the norm, sqrt(3) mm, within 30 % (50 samples)
+    assert ev[0]["ape"]["translation_m"]["rmse"] == pytest.approx(np.sqrt(3) * 1e-3, rel=0.3)
