@@ -370,23 +370,24 @@ def test_euroc_ground_truth_is_read_with_ns_times_and_scalar_first_quaternions(t
         _same_rot(tr.quat_xyzw, tr0.quat_xyzw, 2e-9)
 
 
-def test_euroc_position_only_and_bad_files(tmp_path):
+def test_euroc_position_only(tmp_path):
     f = tmp_path / "leica.csv"
     f.write_text("#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m]\n1000,1,2,3\n2000,1,2,4\n")
     tr = read_euroc(f)
     assert not tr.valid.any() and set(tr.reason) == {"no_orientation"}
     np.testing.assert_allclose(tr.t_s, [1e-6, 2e-6])
-    f.write_text(_EUROC_HEAD + "\n1000,1,2,3,1,0,0,0\n")
-    with pytest.raises(OptivibError, match=r"leica\.csv: line 2: expected 17 fields \(as the header\), got 8"):
-        read_euroc(f)
-    f.write_text("#timestamp [ns], a, b\n1,2,3\n")
-    with pytest.raises(OptivibError, match=r"leica\.csv: line 1: expected position columns p_\*_x"):
-        read_euroc(f)
-    f.write_text("#time, p_x, p_y, p_z\n1,2,3,4\n")
-    with pytest.raises(OptivibError, match=r"line 1: expected an EuRoC header"):
-        read_euroc(f)
-    f.write_text("#timestamp, p_x, p_y, p_z\n1.5e3,2,3,4\n")
-    with pytest.raises(OptivibError, match=r"line 2, column 1 \(timestamp \[ns\]\): expected an integer"):
+
+
+@pytest.mark.parametrize("text, match", [
+    (_EUROC_HEAD + "\n1000,1,2,3,1,0,0,0\n", r"e\.csv: line 2: expected 17 fields \(as the header\), got 8"),
+    ("#timestamp [ns], a, b\n1,2,3\n", r"e\.csv: line 1: expected position columns p_\*_x"),
+    ("#time, p_x, p_y, p_z\n1,2,3,4\n", r"line 1: expected an EuRoC header"),
+    ("#timestamp, p_x, p_y, p_z\n1.5e3,2,3,4\n", r"line 2, column 1 \(timestamp \[ns\]\): expected an integer"),
+])
+def test_euroc_bad_files(tmp_path, text, match):
+    f = tmp_path / "e.csv"
+    f.write_text(text)
+    with pytest.raises(OptivibError, match=match):
         read_euroc(f)
 
 
