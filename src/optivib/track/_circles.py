@@ -65,6 +65,8 @@ _NAN_ROW = (np.full(2, np.nan), np.full((2, 2), np.nan), np.full(5, np.nan), np.
 class CircleTracker(FrameTracker):
     """Circular targets, frame by frame (:class:`~optivib.track._pipeline.FrameTracker`); see :func:`track_circles`."""
 
+    independent_frames = True  # each frame's ellipse fit is its own
+
     def __init__(self, *, rois: Sequence | None = None, names: Sequence[str] | None = None,
                  n_targets: int | None = None, threshold="otsu", dark: bool = True,
                  min_diameter_px: float = 6.0, max_diameter_px: float | None = None,

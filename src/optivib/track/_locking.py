@@ -202,11 +202,13 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
                     rho, change, reason)
 
 
-def _record_scatter(k, x, s) -> float | None:
+def _record_scatter(k, x, s, lower: bool = False) -> float | None:
     """The variance factor the record's scatter about a smooth fit of the motion shows, when significantly
-    above 1 (chi-square test, p < 1e-3) and the motion is resolved (AICc's knots not the densest, the
-    residual not a smooth misfit); else None.  What a lossy codec adds to each frame (not periodic in
-    position, so no correction can remove it) appears here and nowhere in the per-frame sigma."""
+    above 1 (chi-square test, p < 1e-3; with ``lower`` also below 1) and the motion is resolved (AICc's
+    knots not the densest, the residual not a smooth misfit); else None.  What a lossy codec adds to each
+    frame (not periodic in position, so no correction can remove it) appears here and nowhere in the
+    per-frame sigma; a per-frame sigma inflated by a model misfit that is the same in every frame (an
+    edge model on anisotropic optics) shows as a scatter below it."""
     if x.size < _MIN_SAMPLES:
         return None
     best = _best_knots(k, x, 1.0 / s, np.zeros((x.size, 0)))
@@ -217,7 +219,9 @@ def _record_scatter(k, x, s) -> float | None:
     white_p, rho = _whiteness(r)
     if white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
         return None
-    return chi / dof if stats.chi2.sf(chi, dof) < _P_SIGNIFICANT else None
+    if stats.chi2.sf(chi, dof) < _P_SIGNIFICANT or (lower and stats.chi2.cdf(chi, dof) < _P_SIGNIFICANT):
+        return chi / dof
+    return None
 
 
 def _scale_axis(C, tv, ax, f: float, entry: dict, how: str) -> None:
@@ -273,15 +277,17 @@ def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
     return np.sqrt(cov[..., ax, ax])
 
 
-def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None) -> Tracks:
+def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None, lower_sigma: bool = False) -> Tracks:
     """The record's own pixel-locking bias removed from ``tracks`` (see the module docstring).
 
     ``settings["pixel_locking"]`` records, per axis: whether the phases were covered (``observable``),
     the fitted amplitude (half the peak-to-peak of the phase function, px), the F test's p-value,
     whether the correction was applied, the spline's knot spacing (frames) and the RMS of the
     systematic sigma added; ``settings["systematic_px"]`` the RMS systematic term per axis (0 when
-    nothing was removed).  ``edge_sigma_px``: the target's measured total edge blur, for the warning
-    when the bias cannot be measured.
+    nothing was removed, NaN when the bias could not be measured).  ``edge_sigma_px``: the target's
+    measured total edge blur, for the a-priori bound when the bias cannot be measured.
+    ``lower_sigma``: the record's scatter may lower sigma too (trackers that measure every frame on
+    its own, :attr:`~optivib.track._pipeline.FrameTracker.independent_frames`).
     """
     k = np.asarray(tracks.frame, float)
     tv = np.asarray(tracks.target_valid, bool) & np.all(np.isfinite(tracks.target_dxy_px), axis=1)
@@ -337,7 +343,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None)
         else:
             sys_rms.append(0.0 if fit is not None and fit.reason == _NOT_SIGNIFICANT else float("nan"))
             # nothing removed; sigma still checked against the record's scatter about a smooth motion
-            scale = _record_scatter(k[tv], x, s)
+            scale = _record_scatter(k[tv], x, s, lower_sigma)
             if scale is not None:
                 _scale_axis(C, tv, ax, scale, entry, "scatter about a smooth fit of the motion")
         axes.append(entry)

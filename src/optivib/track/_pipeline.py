@@ -36,6 +36,10 @@ class FrameTracker(abc.ABC):
 
     #: frames :meth:`start` takes (template averaging); fewer when the recording is shorter
     warmup_frames: int = 1
+    #: every frame is measured on its own (no template shared across frames): then the record's scatter
+    #: about a smooth motion measures the per-frame noise, and may lower sigma as well as raise it
+    #: (:func:`optivib.track._locking.correct_pixel_locking`)
+    independent_frames: bool = False
 
     @abc.abstractmethod
     def start(self, frames: Sequence) -> None:
@@ -132,4 +136,5 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         return results
     from ._locking import correct_pixel_locking
 
-    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px")) for t in r] for r in results]
+    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
+                                   lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
