@@ -240,3 +240,21 @@ def test_colour_video_is_tracked_on_its_luma_as_accurately(tmp_path):
     sig = np.sqrt(np.stack([tr.target_cov_px2[:, 0, 0], tr.target_cov_px2[:, 1, 1]], axis=1))
     h = (e / sig).std(axis=0)
     assert np.all((h >= HONESTY[0]) & (h <= HONESTY[1])), h
+
+
+def test_circle_sigma_follows_the_record_on_anisotropic_optics():
+    """The ellipse fit's sigma, inflated by an isotropic edge model on anisotropic optics (the same misfit in
+    every frame: std(e/sigma) 0.66 before), is lowered to the record's scatter about a smooth motion."""
+    case = psf_case("circle", MODELS["aniso0.5x1.1"], "large", 2.0, n_frames=N)
+    assert np.all(case.ratio <= RATIO_GOAL), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
+def test_h264_sigma_raised_to_the_record_scatter():
+    """H.264 at crf 18: the per-frame sigma knows nothing of the codec (std(e/sigma) 10.7 without the
+    record's check); the scatter about a smooth motion raises it (measured 1.17; within 1.5 here, 240
+    frames estimate a std to ~5 %)."""
+    before = psf_case("checkerboard", MODELS["h264crf18+gauss0.7"], "large", 2.0, n_frames=N, correct_locking=False)
+    after = psf_case("checkerboard", MODELS["h264crf18+gauss0.7"], "large", 2.0, n_frames=N)
+    assert np.all(before.honesty > 5.0)
+    assert np.all(after.honesty < 1.5) and np.all(after.honesty > HONESTY[0]), after
