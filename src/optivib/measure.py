@@ -214,7 +214,7 @@ def _apply_station(tracks_list, station, options: dict):
     """Invalidate frames where the instrument turned or tilted; return the tracks and a run.json record."""
     import dataclasses
 
-    from .track import Reason
+    from ._reason import Reason
 
     first = tracks_list[0]
     st = station.stability(first.t_s, **options)

@@ -44,7 +44,7 @@ def relative_to_references(tracks_list: Sequence, reference_names: Sequence[str]
         references).  The compensated positions (``ref + d``) are the target's
         positions as the reference frame would have seen them.
     """
-    from ..track import Reason
+    from .._reason import Reason
 
     names = [t.target for t in tracks_list]
     refs = list(dict.fromkeys(reference_names))

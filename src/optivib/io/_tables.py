@@ -21,13 +21,13 @@ TARGETS_COLUMNS = ("frame", "t_s", "target", "x_px", "y_px", "dx_px", "dy_px", "
 
 
 def _reasons():
-    from ..track import Reason
+    from .._reason import Reason
 
     return sorted(Reason)
 
 
 def reason_name(code: int) -> str:
-    from ..track import Reason
+    from .._reason import Reason
 
     return Reason(int(code)).name.lower()
 

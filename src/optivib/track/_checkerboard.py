@@ -99,13 +99,13 @@ def _edge_sigma_px(T: np.ndarray, n_edges: int = 9) -> float:
 
     The blur is measured on the strongest edges: a profile of 11 pixels
     across each edge is fitted with the exactly pixel-integrated, Gaussian-
-    blurred step of :func:`optivib.synth.pixel_profile` (levels, position and
+    blurred step of :func:`optivib._profile.pixel_profile` (levels, position and
     optical sigma free); the median optical sigma is combined with the pixel's
     own box (variance 1/12).
     """
     from scipy.optimize import least_squares
 
-    from ..synth import pixel_profile
+    from .._profile import pixel_profile
 
     gy, gx = np.gradient(T.astype(np.float64))
     mag = np.hypot(gx, gy)

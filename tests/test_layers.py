@@ -1,0 +1,58 @@
+"""The import graph points one way: the measuring path never imports the simulator, io and geometry do not
+import the trackers (issue 16, item 3).  Read from the source with ast: every import, at any depth."""
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "optivib"
+# where the simulator may be used: itself, the planning/evaluation tools, the demo
+MAY_IMPORT_SYNTH = ("synth/", "evaluate/", "report/_demo")
+
+
+def _imports(path: Path) -> set[str]:
+    """Absolute module names ``path`` imports (relative imports resolved against its package)."""
+    pkg = ["optivib", *path.relative_to(SRC).with_suffix("").parts[:-1]]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = pkg[: len(pkg) - node.level + 1] if node.level else []
+            mod = ".".join([*base, node.module] if node.module else base)
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)
+    return out
+
+
+def _modules():
+    return [p for p in SRC.rglob("*.py")]
+
+
+def test_the_measuring_path_does_not_import_the_simulator():
+    bad = []
+    for p in _modules():
+        rel = p.relative_to(SRC).as_posix()
+        if rel.startswith(MAY_IMPORT_SYNTH):
+            continue
+        hits = sorted(m for m in _imports(p) if m == "optivib.synth" or m.startswith("optivib.synth."))
+        if hits:
+            bad.append(f"{rel}: {', '.join(hits)}")
+    assert not bad, bad
+
+
+def test_io_and_geometry_do_not_import_the_trackers():
+    bad = []
+    for p in _modules():
+        rel = p.relative_to(SRC).as_posix()
+        if not rel.startswith(("io/", "geometry/")):
+            continue
+        hits = sorted(m for m in _imports(p) if m == "optivib.track" or m.startswith("optivib.track."))
+        if hits:
+            bad.append(f"{rel}: {', '.join(hits)}")
+    assert not bad, bad
+
+
+def test_the_resolver_sees_relative_imports():
+    """The test above can fail: a relative import two levels up resolves to the absolute name."""
+    got = _imports(SRC / "track" / "_checkerboard.py")
+    assert "optivib._profile.pixel_profile" in got and "optivib._errors" in got
