@@ -24,32 +24,25 @@ def _imports(path: Path) -> set[str]:
     return out
 
 
-def _modules():
-    return [p for p in SRC.rglob("*.py")]
+def _violations(allowed, target: str, *, only=None) -> list[str]:
+    """Modules (outside ``allowed``, inside ``only`` when given) that import ``target`` or its submodules."""
+    bad = []
+    for p in SRC.rglob("*.py"):
+        rel = p.relative_to(SRC).as_posix()
+        if rel.startswith(allowed) or (only and not rel.startswith(only)):
+            continue
+        hits = sorted(m for m in _imports(p) if m == target or m.startswith(target + "."))
+        if hits:
+            bad.append(f"{rel}: {', '.join(hits)}")
+    return bad
 
 
 def test_the_measuring_path_does_not_import_the_simulator():
-    bad = []
-    for p in _modules():
-        rel = p.relative_to(SRC).as_posix()
-        if rel.startswith(MAY_IMPORT_SYNTH):
-            continue
-        hits = sorted(m for m in _imports(p) if m == "optivib.synth" or m.startswith("optivib.synth."))
-        if hits:
-            bad.append(f"{rel}: {', '.join(hits)}")
-    assert not bad, bad
+    assert not (bad := _violations(MAY_IMPORT_SYNTH, "optivib.synth")), bad
 
 
 def test_io_and_geometry_do_not_import_the_trackers():
-    bad = []
-    for p in _modules():
-        rel = p.relative_to(SRC).as_posix()
-        if not rel.startswith(("io/", "geometry/")):
-            continue
-        hits = sorted(m for m in _imports(p) if m == "optivib.track" or m.startswith("optivib.track."))
-        if hits:
-            bad.append(f"{rel}: {', '.join(hits)}")
-    assert not bad, bad
+    assert not (bad := _violations((), "optivib.track", only=("io/", "geometry/"))), bad
 
 
 def test_the_resolver_sees_relative_imports():
