@@ -49,3 +49,15 @@ def test_the_resolver_sees_relative_imports():
     """The test above can fail: a relative import two levels up resolves to the absolute name."""
     got = _imports(SRC / "track" / "_checkerboard.py")
     assert "optivib._profile.pixel_profile" in got and "optivib._errors" in got
+
+
+def test_the_demo_modules_do_not_import_each_other_both_ways():
+    a = any(m.startswith("optivib.report._demo_sensors") for m in _imports(SRC / "report" / "_demo.py"))
+    b = any(m == "optivib.report._demo" or m.startswith("optivib.report._demo.")
+            for m in _imports(SRC / "report" / "_demo_sensors.py"))
+    assert not (a and b)
+
+
+def test_the_station_client_does_not_import_its_simulator():
+    assert not (bad := _violations(("totalstation/_simulator", "totalstation/__init__"),
+                                   "optivib.totalstation._simulator", only=("totalstation/",))), bad

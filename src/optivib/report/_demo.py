@@ -446,7 +446,7 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     t0 = time.perf_counter()
     from ._demo_sensors import run_sensor_demo
 
-    sensors = run_sensor_demo(c, out, files["targets"], seed=seed)
+    sensors = run_sensor_demo(c, boom_motion(c), out, files["targets"], seed=seed)
     files.update(sensors.files)
     timing["sensors_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()

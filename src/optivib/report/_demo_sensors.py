@@ -86,8 +86,9 @@ def _rms_about_mean(e) -> float:
     return float(np.sqrt(np.mean((e - e.mean()) ** 2))) if e.size else float("nan")
 
 
-def run_sensor_demo(config, out: Path, targets_csv: Path, *, seed: int = 0) -> SensorDemo:
-    """Synthesise the sensors, write them, and run reference, alignment, comparison and fusion on the files."""
+def run_sensor_demo(config, motion, out: Path, targets_csv: Path, *, seed: int = 0) -> SensorDemo:
+    """Synthesise the sensors of ``motion`` (:func:`optivib.report._demo.boom_motion` of ``config``: the boom
+    the video shows), write them, and run reference, alignment, comparison and fusion on the files."""
     from ..align import compare_series, estimate_offset
     from ..fusion import fuse_imu_vision, imu_only, vision_only
     from ..io import atomic_write
@@ -95,10 +96,8 @@ def run_sensor_demo(config, out: Path, targets_csv: Path, *, seed: int = 0) -> S
     from ..sensors import read_sensor_table
     from ..synth import sensor_recordings
     from ._compare_plots import plot_difference, plot_overlay
-    from ._demo import boom_motion
 
     c = config
-    motion = boom_motion(c)
     chain = motion.chain
     off = float(c.sensor_clock_offset_s)
     # the sensors run from 0.5 s before the video to 0.5 s after it (true time)

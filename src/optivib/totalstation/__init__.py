@@ -35,7 +35,8 @@ Examples
 
 from ._log import (DEFAULT_TILT_THRESHOLD_ARCSEC, DEFAULT_TURN_THRESHOLD_ARCSEC, STATION_COLUMNS, RecordSummary,
                    Stability, StationLog, load_station_log, record_station, sidecar_path)
-from ._simulator import ARCSEC_RAD, Fault, GeoComSimulator, SimReply, SimScenario
+from ._protocol import ARCSEC_RAD
+from ._simulator import Fault, GeoComSimulator, SimReply, SimScenario
 from ._station import (AngleReading, DistanceReading, InstrumentInfo, StationCommError, StationTimeoutError,
                        TotalStation, connect, rc_name)
 

@@ -34,7 +34,7 @@ import numpy as np
 from .._errors import OptivibError
 from ..io import atomic_write
 from ..io._csvfile import csv_records
-from ._simulator import ARCSEC_RAD
+from ._protocol import ARCSEC_RAD
 from ._station import StationCommError
 
 __all__ = ["STATION_COLUMNS", "record_station", "RecordSummary", "load_station_log", "StationLog", "Stability",

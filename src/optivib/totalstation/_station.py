@@ -49,7 +49,7 @@ def rc_name(rc: int) -> str:
 
         return GeoComCode(int(rc)).name
     except Exception:
-        from ._simulator import RC_NAMES
+        from ._protocol import RC_NAMES
 
         return RC_NAMES.get(int(rc), "unknown")
 
@@ -60,7 +60,7 @@ def _rpc_name(rpc: int) -> str:
 
         return rpcnames.get(int(rpc), f"RPC {rpc}")
     except Exception:
-        from ._simulator import RPC_NAMES
+        from ._protocol import RPC_NAMES
 
         return RPC_NAMES.get(int(rpc), f"RPC {rpc}")
 
