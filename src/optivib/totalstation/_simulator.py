@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._errors import OptivibError
-from ._protocol import ARCSEC_RAD, RC_NAMES, RPC_NAMES
+from ._protocol import ARCSEC_RAD, RPC_NAMES
 
 __all__ = ["GeoComSimulator", "SimScenario", "SimReply", "Fault"]
 
