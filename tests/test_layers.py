@@ -61,3 +61,9 @@ def test_the_demo_modules_do_not_import_each_other_both_ways():
 def test_the_station_client_does_not_import_its_simulator():
     assert not (bad := _violations(("totalstation/_simulator", "totalstation/__init__"),
                                    "optivib.totalstation._simulator", only=("totalstation/",))), bad
+
+
+def test_figures_come_from_report():
+    """Only report/ draws: the CLI and the measuring modules hand data to report's plot functions."""
+    assert not (bad := _violations(("report/",), "matplotlib.pyplot")), bad
+    assert not (bad := _violations(("report/",), "matplotlib.figure")), bad

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import click
 
@@ -26,14 +25,6 @@ def _int_range(lo: int, hi: int | None):
             raise OptivibError(f"--{param.name.replace('_', '-')} {value}: expected an integer {rng}")
         return value
     return check
-
-
-def _check_figure_suffix(path: Path) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fmt = path.suffix.lstrip(".").lower() or "png"
-    if fmt not in FigureCanvasAgg.get_supported_filetypes():
-        raise OptivibError(f"--plot {path}: unsupported figure format '.{fmt}' (expected e.g. .png, .pdf, .svg)")
 
 
 @click.command("calibrate", context_settings={"help_option_names": ["-h", "--help"]})
@@ -70,6 +61,7 @@ def calibrate(ctx: click.Context, images, board, square, output, fix_aspect_rati
     from ..calib import calibrate_camera
     from ..detect import parse_board
     from ..report import plot_per_view_errors
+    from ..report._figure import figure_format
 
     board_size = parse_board(board)
     out = check_output_file(output, "-o")
@@ -77,7 +69,7 @@ def calibrate(ctx: click.Context, images, board, square, output, fix_aspect_rati
         raise OptivibError(f"-o {out}: expected a .yaml or .yml camera file name")
     plot_path = check_output_file(out.with_name(f"{out.stem}_per_view_errors.png") if plot is None else plot,
                                   "--plot")
-    _check_figure_suffix(plot_path)
+    figure_format(plot_path)
     if plot_path.resolve() == out.resolve():
         raise OptivibError(f"--plot {plot_path}: same path as -o")
     files = expand_images(images)

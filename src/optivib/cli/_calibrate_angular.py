@@ -89,12 +89,9 @@ def calibrate_angular(table, angle_unit, confidence, no_zenith, output, plot):
         plot_path = check_output_file(plot, "--plot")
         if plot_path.resolve() == out.resolve():
             raise OptivibError(f"--plot {plot_path}: same path as -o")
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from ..report._figure import figure_format
 
-        fmt = plot_path.suffix.lstrip(".").lower() or "png"
-        if fmt not in FigureCanvasAgg.get_supported_filetypes():
-            raise OptivibError(f"--plot {plot_path}: unsupported figure format '.{fmt}' "
-                               "(expected e.g. .png, .pdf, .svg)")
+        figure_format(plot_path)
     if angle_unit is not None:
         for base, (col, unit) in _header_units(Path(table)).items():
             if unit != angle_unit:

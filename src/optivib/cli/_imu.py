@@ -96,6 +96,8 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
     """
     import numpy as np
 
+    from ..report._figure import figure_format
+    from ..report._imu_plots import plot_imu_vibration
     from ..sensors import (integrate_displacement, mount_rotation, orientation_from_quaternions,
                            read_sensor_table, rotate_to_world, static_interval)
 
@@ -128,7 +130,7 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
     plot_path, plot_fmt = None, None
     if plot is not None:
         plot_path = Path(plot)
-        plot_fmt = _figure_format(plot_path)
+        plot_fmt = figure_format(plot_path)
         if plot_path.resolve() in (out_csv.resolve(), out_json.resolve()):
             raise OptivibError(f"--plot {plot}: the same file as an output")
 
@@ -167,7 +169,7 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
     vib = integrate_displacement(t, signal, (lo, hi), order=order, static=static if not rotate else mean,
                                  taper_s=taper_s, pad=pad, valid=valid)
     label = f"world {world_axis}" if rotate else axes[0]
-    fig = _figure(vib, title=f"{Path(imu_csv).name}: {label}, band {lo:g}-{hi:g} Hz") if plot else None
+    fig = plot_imu_vibration(vib, title=f"{Path(imu_csv).name}: {label}, band {lo:g}-{hi:g} Hz") if plot else None
     ok = vib.valid
     disp_mm = vib.disp_mm
     summary = {
@@ -203,47 +205,6 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
         click.echo(f"displacement ({label}, {lo:g}-{hi:g} Hz): RMS {summary['disp_rms_mm']:.4g} mm, "
                    f"peak {summary['disp_max_abs_mm']:.4g} mm over {summary['n_valid']} valid samples")
     logger.info("wrote %s, %s%s", out_csv, out_json, f", {plot_path}" if plot_path else "")
-
-
-def _figure_format(path: Path) -> str:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fmt = path.suffix.lstrip(".").lower() or "png"
-    if fmt not in FigureCanvasAgg(Figure()).get_supported_filetypes():
-        raise OptivibError(f"--plot {path}: unsupported figure format '.{fmt}' (expected e.g. .png, .pdf, .svg)")
-    return fmt
-
-
-def _figure(vib, title: str):
-    """Acceleration, velocity and displacement over time; the tapered ends shaded."""
-    import numpy as np
-
-    from ..report._figure import new_figure
-
-    fig, _ = new_figure((9.0, 7.0))
-    axs = fig.subplots(3, 1, sharex=True)
-    t = vib.t_s
-    series = ((vib.acc_m_s2, "acceleration, m/s²"), (vib.vel_m_s * 1e3, "velocity, mm/s"),
-              (vib.disp_mm, "displacement, mm"))
-    edge = vib.reason == "edge"
-    for ax, (y, ylabel) in zip(axs, series):
-        ax.plot(t, y, lw=0.6, color="C0")
-        bad = ~vib.valid & ~edge
-        if bad.any():
-            ax.plot(t[bad], y[bad], ".", ms=2, color="C3", label="filled (invalid input)")
-            ax.legend(loc="upper right", fontsize=8)
-        lead = int(np.argmax(~edge)) if edge[0] else 0      # tapered samples at the start
-        trail = int(np.argmax(~edge[::-1])) if edge[-1] else 0  # ... and at the end
-        if lead:
-            ax.axvspan(t[0], t[lead - 1], color="0.85", zorder=0)
-        if trail:
-            ax.axvspan(t[-trail], t[-1], color="0.85", zorder=0)
-        ax.set_ylabel(ylabel)
-        ax.grid(True, lw=0.3)
-    axs[-1].set_xlabel("t, s")
-    axs[0].set_title(title + ("  (grey: tapered ends)" if edge.any() else ""), fontsize=10)
-    return fig
 
 
 def _run_record(imu_csv, table, axes, accel_unit, time_column, vib, static, mean, rotate, mount_rpy,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .._errors import OptivibError
 
-__all__ = ["new_figure", "save_figure"]
+__all__ = ["new_figure", "save_figure", "figure_format"]
 
 
 def new_figure(figsize: tuple[float, float], path=None):
@@ -43,3 +43,25 @@ def save_figure(fig, path, fmt: str = "png", dpi: int = 120) -> None:
 
     with atomic_path(Path(path)) as tmp:
         fig.savefig(tmp, format=fmt, dpi=dpi)
+
+
+def figure_format(path, option: str = "--plot") -> str:
+    """The figure format of ``path``'s suffix (default ``png``), checked against what matplotlib writes.
+
+    Raises
+    ------
+    OptivibError
+        An unsupported suffix, naming ``option`` and the file.
+    """
+    from pathlib import Path
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from .._errors import OptivibError
+
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    if fmt not in FigureCanvasAgg.get_supported_filetypes():
+        raise OptivibError(f"{option} {path}: unsupported figure format '.{fmt}' (expected e.g. .png, .pdf, .svg)")
+    return fmt
+
