@@ -34,7 +34,9 @@ residual, which held the template's misfit at other phases) is scaled by the sca
 (``sqrt(chi2/dof)``, 0.5-10) and the variance of the removed function at each sample is added.  Where
 nothing is removed, the scatter about a smooth fit of the motion alone still checks sigma: when it is
 significantly larger (chi-square, p < 1e-3) on a resolved motion, sigma is scaled up by it.  That is
-what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.
+what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.  For a
+tracker that measures every frame on its own (circles), a scatter significantly smaller lowers sigma:
+an edge model that misfits the optics the same way in every frame inflates each frame's sigma alike.
 Each point of the target is corrected with its own coefficients on the same spline spacing.
 
 When the record cannot measure the bias (a motion under 1.5 px, or not resolved), nothing is removed
@@ -194,7 +196,7 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
         if change > tol:
             reason = (f"the phase function changes by {change:.2g} px when the time spline follows the motion "
                       f"more closely: the motion is not resolved")
-        elif white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
+        elif _smooth_misfit(white_p, rho):
             reason = f"the residual is not white (autocorrelation {rho:.2f}): the motion is not resolved"
         elif 0.5 * np.ptp(g) > _MAX_LOCKING_PX:
             reason = f"fitted amplitude {0.5 * np.ptp(g):.2g} px is beyond pixel locking (> {_MAX_LOCKING_PX} px)"
@@ -216,8 +218,7 @@ def _record_scatter(k, x, s, lower: bool = False) -> float | None:
         return None
     _, _, r, m = best
     chi, dof = float(r @ r), x.size - m
-    white_p, rho = _whiteness(r)
-    if white_p < _P_COLOURED and rho > _MAX_AUTOCORR:
+    if _smooth_misfit(*_whiteness(r)):
         return None
     if stats.chi2.sf(chi, dof) < _P_SIGNIFICANT or (lower and stats.chi2.cdf(chi, dof) < _P_SIGNIFICANT):
         return chi / dof
@@ -229,6 +230,12 @@ def _scale_axis(C, tv, ax, f: float, entry: dict, how: str) -> None:
     C[tv, ax, :] *= np.sqrt(f)
     C[tv, :, ax] *= np.sqrt(f)
     entry.update(sigma_scale=float(np.sqrt(f)), sigma_scale_from=how)
+
+
+def _smooth_misfit(white_p: float, rho: float) -> bool:
+    """The residual is a smooth misfit of the motion, not noise: coloured (Ljung-Box p < 1e-3) and strongly
+    autocorrelated (|rho| > 0.5) - the time spline did not follow the motion."""
+    return white_p < _P_COLOURED and rho > _MAX_AUTOCORR
 
 
 def _whiteness(r: np.ndarray) -> tuple[float, float]:
@@ -351,29 +358,23 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     # axes whose bias the record could not measure (not merely found insignificant): bounded instead
     unmeasured = [ax for ax, e in enumerate(axes) if not e.get("applied") and e.get("not_applied") != _NOT_SIGNIFICANT]
     sharp = edge_sigma_px is not None and np.isfinite(edge_sigma_px) and edge_sigma_px < _SHARP_EDGE_PX
-    said = []
-    for ax in unmeasured:
-        x = D[tv, ax]
-        if not sharp:
-            continue
+    span = "/".join(f"{a['span_px']:.2g}" for a in axes)
+    if unmeasured and sharp:
         amp, how = a_priori_locking_px(edge_sigma_px), f"edge blur {edge_sigma_px:.2f} px"
-        # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
-        # displacement d under half a pixel, its largest value sqrt(2) A beyond
-        var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(x), 0.5)) ** 2
-        C[tv, ax, ax] += var
-        sys_rms[ax] = float(np.sqrt(var.mean()))
-        axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-        said.append(f"{'xy'[ax]}: up to {amp:.2g} px ({how})")
-    if said:
-        span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-        info["warning"] = ("pixel locking not measurable from this record, its estimated bias added to sigma: "
-                           + "; ".join(said))
+        for ax in unmeasured:
+            # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
+            # displacement d under half a pixel, its largest value sqrt(2) A beyond
+            var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(D[tv, ax]), 0.5)) ** 2
+            C[tv, ax, ax] += var
+            sys_rms[ax] = float(np.sqrt(var.mean()))
+            axes[ax].update(bound_amplitude_px=amp, bound_from=how)
+        said = "; ".join(f"{'xy'[ax]}: up to {amp:.2g} px ({how})" for ax in unmeasured)
+        info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                     "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
-                    "sigma - %s", tracks.target, span, "; ".join(said))
+                    "sigma - %s", tracks.target, span, said)
     elif unmeasured:
         log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every sub-pixel "
-                 "phase must be visited, slowly enough to follow): not removed", tracks.target,
-                 "/".join(f"{a['span_px']:.2g}" for a in axes))
+                 "phase must be visited, slowly enough to follow): not removed", tracks.target, span)
     return dataclasses.replace(tracks, target_dxy_px=D, target_cov_px2=C, point_dxy_px=PD,
                                settings={**tracks.settings, "pixel_locking": info, "systematic_px": sys_rms})
