@@ -5,15 +5,17 @@ Two constructions (``method``):
 * ``"complementary"`` (default): the encoders carry the low frequencies and the IMU the high ones,
   through one crossover ``f_c``, so that nothing is counted twice::
 
-      x = r + (LP_hi r - r) + II[B (a - r'')],    B = band-pass (f_c, hi),  II = double integration
+      x = LP_hi[ r + H_bwd(G_fwd(a - r'')) ],   H = Butterworth high-pass at f_c,  G = H / s^2
 
-  i.e. ``x = (LP_hi - B) r + II[B a]``: the rigid FK position ``r`` low-passed at ``f_c`` (its
-  part above ``f_c`` is removed by subtracting the FK-predicted acceleration ``r''`` from the
-  IMU's before integrating) plus the IMU's displacement above ``f_c``.  ``f_c`` is where the two
-  sensors' displacement noise spectra cross: encoder noise ``S_e`` (quantisation x lever arm,
-  white) against ``n_a^2 / (2 pi f)^4`` of the accelerometer's noise density ``n_a``, both
-  measured in the stationary interval (or given); the predicted sigma of the result is written
-  with it.
+  ``G`` forward then ``H`` backward is the zero-phase ``|H|^2 / (i w)^2``, so ``x = (1 - |H|^2) r +
+  |H|^2 II[a]`` (``II``: double integration): the rigid FK position ``r`` below ``f_c`` (its part
+  above is cancelled by subtracting the FK-predicted acceleration ``r''`` from the IMU's) plus the
+  IMU's displacement above ``f_c``, all band-limited to the band's high edge (``LP_hi``, zero phase).
+  ``f_c`` is where the two sensors' displacement noise spectra cross, per axis: encoder noise ``S_e``
+  (quantisation x lever arm, or the scatter at rest; white) against ``n_a^2 / (2 pi f)^4`` of the
+  accelerometer's noise density ``n_a``, both measured in the stationary interval - never above the
+  band's low edge, since the encoders do not see the vibration (or given).  The predicted sigma of the
+  result is written with it.
 * ``"paper"``: Yang et al.'s ``x = r + II[BP a]`` (below).  On a boom whose rigid moves have content
   inside the IMU band (start-stop moves), the rigid motion there is counted twice: once in ``r``,
   once in the IMU's acceleration.
@@ -315,6 +317,7 @@ def _complementary(encoders, imu, chain, t_enc, q, poses, band_hz, axes, station
     sos_lp = butter(order, min(hi, 0.45 * fs), btype="lowpass", fs=fs, output="sos")
     f = np.linspace(1e-3, fs / 2, 20000)
     df = f[1] - f[0]
+    LP2 = np.abs(sosfreqz(sos_lp, worN=f, fs=fs)[1]) ** 2
     var = []
     for j in range(3):
         G, H = _complementary_filters(float(fc[j]), fs, order)
@@ -322,9 +325,7 @@ def _complementary(encoders, imu, chain, t_enc, q, poses, band_hz, axes, station
         x_imu[:, j] = r_imu[:, j] + sosfilt(H, y[::-1])[::-1]
         # predicted sigma: encoder noise through (1 - |H|^2 cos^2(w T / 2)) |LP|^2 (the discrete second
         # difference against the bilinear s^2), accelerometer noise through |H|^2 |LP|^2 / w^2
-        _, h = sosfreqz(H, worN=f, fs=fs)
-        _, lp = sosfreqz(sos_lp, worN=f, fs=fs)
-        H2, LP2 = np.abs(h) ** 2, np.abs(lp) ** 2
+        H2 = np.abs(sosfreqz(H, worN=f, fs=fs)[1]) ** 2
         Le = (1 - H2 * np.cos(np.pi * f / fs) ** 2) * LP2
         var.append(float(np.sum(Le ** 2 * S_e[j] + (H2 * LP2) ** 2 * n_a[j] ** 2 / (2 * np.pi * f) ** 4) * df))
     x_imu = sosfiltfilt(sos_lp, x_imu - x_imu[0], axis=0) + x_imu[0]
