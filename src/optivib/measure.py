@@ -63,7 +63,7 @@ class Scaling:
 
 
 def measure_video(source, outdir, config: MeasureConfig | None = None, *,
-                  progress: Callable[[int, int | None], None] | None = None) -> MeasureResult:
+                  progress: Callable[[int, int | None], None] | None = None, cluster=None) -> MeasureResult:
     """Track markers in a video and write ``points.csv``, ``targets.csv`` and ``run.json``.
 
     Parameters
@@ -81,6 +81,11 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         :meth:`~optivib.config.MeasureConfig.validate` before anything is read.
     progress : callable, optional
         ``progress(frames_done, frames_total_or_None)``.
+    cluster : distributed.Client, optional
+        Track on this Dask cluster (:func:`optivib.scaleout.open_cluster`): the recording is cut into
+        chunks tracked by its workers, with the serial run's results
+        (:func:`optivib.scaleout.track_on_cluster`); ``run.json``'s ``parallel`` says how it ran, or
+        why it ran serially.
 
     Returns
     -------
@@ -129,8 +134,22 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                     "error (typically 0.01-0.03 px at camera quality) enters it only where the record's scatter "
                     "about a smooth motion shows it (run.json: targets[].pixel_locking)", name, video.codec)
     tracker = config.tracker(source_name=name)
-    tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress,
-                               correct_locking=config.target.pixel_locking is not False)[0]
+    correct_locking = config.target.pixel_locking is not False
+    parallel = None
+    skipped = None
+    if cluster is not None and isinstance(source, (str, Path, list, tuple)):
+        from .scaleout import track_on_cluster
+
+        tracks_list, parallel, skipped, _, _ = track_on_cluster(
+            cluster, video, tracker, source=source, video_options={"fps_hz": config.input.fps_hz},
+            source_name=name, progress=progress, correct_locking=correct_locking)
+    else:
+        if cluster is not None:
+            parallel = {"mode": "serial", "why": "the source is a stream of frames, not a file"}
+        tracks_list = run_trackers(video, [tracker], source_name=name, progress=progress,
+                                   correct_locking=correct_locking)[0]
+    if skipped is None:
+        skipped = list(getattr(video, "skipped_frames", []))
     stability = None
     if station is not None:
         tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
@@ -163,7 +182,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
             "start": config.input.start, "stop": config.input.stop,
             "truncated": bool(first.truncated),
             "truncation_message": first.truncation_message,
-            "skipped_frames": [{"frame": int(i), "reason": r} for i, r in getattr(video, "skipped_frames", [])],
+            "skipped_frames": [{"frame": int(i), "reason": r} for i, r in skipped],
         },
         "frames": {"tracked": first.n_frames,
                    "target_valid": {t.target: int(t.target_valid.sum()) for t in tracks_list},
@@ -185,6 +204,8 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
             "median_sigma_mm": float(np.nanmedian(valid_mm)) if valid_mm.size else None,
         },
         "timing": {"elapsed_s": elapsed, "frames_per_s": first.n_frames / elapsed if elapsed > 0 else None},
+        # how the frames were tracked: serially (the default), or in chunks on a Dask cluster, or why not
+        "parallel": parallel or {"mode": "serial"},
         "config": config.to_dict(),
         "versions": versions(),
         "files": {k: v.name for k, v in files.items()},

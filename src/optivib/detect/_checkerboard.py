@@ -71,18 +71,30 @@ class CheckerboardDetection:
         return self.found
 
 
+class _Uint8Mapping:
+    """``im -> uint8``: identity (``lo`` None) or ``(im - lo) * scale`` clipped to 0-255 (picklable: a
+    tracker sent to a worker takes it along)."""
+
+    def __init__(self, lo: float | None = None, scale: float = 1.0):
+        self.lo, self.scale = lo, scale
+
+    def __call__(self, im: np.ndarray) -> np.ndarray:
+        if self.lo is None:
+            return im
+        return np.clip((im.astype(np.float32) - self.lo) * self.scale, 0, 255).astype(np.uint8)
+
+
 def uint8_mapping(image: np.ndarray):
     """A grey mapping to uint8 fitted to ``image``: identity for uint8, else its 0.5-99.5 % range to 0-255.
 
     Returned as a function so a tracker can apply the first frame's mapping to every frame.
     """
     if image.dtype == np.uint8:
-        return lambda im: im
+        return _Uint8Mapping()
     lo, hi = np.percentile(image, [0.5, 99.5]).astype(float)
     if hi <= lo:
         hi = lo + 1.0
-    scale = 255.0 / (hi - lo)
-    return lambda im: np.clip((im.astype(np.float32) - lo) * scale, 0, 255).astype(np.uint8)
+    return _Uint8Mapping(float(lo), 255.0 / (hi - lo))
 
 
 def _to_uint8(image: np.ndarray) -> np.ndarray:

@@ -38,8 +38,8 @@ import numpy as np
 
 from .._errors import OptivibError
 
-__all__ = ["Frame", "VideoSource", "decoder_threads_beside_tracking", "open_video", "IMAGE_SUFFIXES",
-           "natural_sort_key", "is_lossy"]
+__all__ = ["Frame", "FrameIndex", "VideoSource", "decoder_threads_beside_tracking", "frame_index", "open_video",
+           "IMAGE_SUFFIXES", "natural_sort_key", "is_lossy"]
 
 #: decoders whose streams are always lossless
 _LOSSLESS_CODECS = frozenset({"ffv1", "rawvideo", "png", "apng", "huffyuv", "ffvhuff", "utvideo", "magicyuv",
@@ -103,6 +103,75 @@ class Frame:
     image: np.ndarray
 
 
+@dataclass(frozen=True)
+class FrameIndex:
+    """Where each frame of a container lies, from its packets (:func:`frame_index`): what a reader
+    needs to start at any frame without decoding the ones before it.
+
+    Attributes
+    ----------
+    path : str
+    pts : (n_frames,) int64 ndarray
+        Presentation time stamp of frame ``i`` (in the stream's time base), increasing: frame ``i``
+        is the ``i``-th frame the decoder outputs.
+    key_frames : (n_keys,) int64 ndarray
+        Indices of the frames a decoder can start from (key frames), increasing; the first is 0.
+    """
+
+    path: str
+    pts: np.ndarray
+    key_frames: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.pts.size)
+
+    def key_frame_before(self, index: int) -> int:
+        """The last key frame at or before frame ``index``."""
+        return int(self.key_frames[np.searchsorted(self.key_frames, index, side="right") - 1])
+
+
+def frame_index(path: str | os.PathLike) -> FrameIndex:
+    """Index the frames of a video container from its packets (demuxed, not decoded: about a second
+    per hour of video).
+
+    Raises
+    ------
+    OptivibError
+        The file cannot be read, or cannot be started at an arbitrary frame: a packet without a time
+        stamp, two frames with the same one, or no key frame at its start.  A reader then decodes
+        from the beginning (:func:`open_video` without ``seek_index``).
+    """
+    path = os.fspath(path)
+    backend = _ContainerBackend(path, threads=1)
+    container, stream = backend._pending
+    backend._pending = None
+    av = _import_av()
+    pts, key = [], []
+    try:
+        for packet in container.demux(stream):
+            if packet.size == 0:  # the flush packet at the end
+                continue
+            if packet.pts is None:
+                raise OptivibError(f"{path}: packet {len(pts)} has no time stamp; frames cannot be found by seeking")
+            pts.append(int(packet.pts))
+            key.append(bool(packet.is_keyframe))
+    except av.FFmpegError as exc:
+        raise OptivibError(f"{path}: cannot index the packets ({_av_reason(exc)})") from None
+    finally:
+        container.close()
+    if not pts:
+        raise OptivibError(f"{path}: no video packets")
+    order = np.argsort(np.asarray(pts, np.int64), kind="stable")
+    p = np.asarray(pts, np.int64)[order]
+    if np.any(np.diff(p) <= 0):
+        raise OptivibError(f"{path}: two packets carry the same time stamp; frames cannot be found by seeking")
+    k = np.flatnonzero(np.asarray(key, bool)[order])
+    if k.size == 0 or k[0] != 0:
+        raise OptivibError(f"{path}: the stream does not start with a key frame; frames cannot be found by seeking")
+    return FrameIndex(path=path, pts=p, key_frames=k.astype(np.int64))
+
+
 def natural_sort_key(name: str) -> tuple:
     """Sort key that orders embedded numbers numerically (``frame2 < frame10``).
 
@@ -163,6 +232,7 @@ class _ContainerBackend(_Backend):
     def __init__(self, path: str, threads: int | None = None):
         self.path = path
         self.threads = threads
+        self.seek_index: FrameIndex | None = None  # set by open_video(seek_index=...): start by seeking
         self._pending: tuple | None = None
         container, stream = self._open()
         self._pending = (container, stream)
@@ -235,9 +305,33 @@ class _ContainerBackend(_Backend):
         t_prev = None
         shape = None
         stopped_at_stop = False
+        seek = self.seek_index if start > 0 else None
+        if seek is not None:
+            # start at the key frame before `start`; each frame's index is its time stamp's place in the
+            # index, and the frames must follow it one by one (else the file is not frame-accurately seekable)
+            key = seek.key_frame_before(start)
+            pts0 = int(seek.pts[0])
+            n_seen = key
+            try:
+                container.seek(int(seek.pts[key]), stream=stream, backward=True, any_frame=False)
+            except av.FFmpegError as exc:
+                container.close()
+                raise OptivibError(f"{self.path}: cannot seek to frame {key} ({_av_reason(exc)})") from None
         decoded = _decode_stream(av, container, stream, failure)
         try:
             for avf in decoded:
+                if seek is not None:
+                    pts = avf.pts if avf.pts is not None else avf.best_effort_timestamp
+                    if isinstance(avf, _Skipped) or pts is None:
+                        raise OptivibError(f"{self.path}: a frame after frame {n_seen - 1} has no time stamp or "
+                                           f"cannot be decoded; the file is not frame-accurately seekable")
+                    if pts < seek.pts[key]:
+                        continue  # a leading frame of an open GOP: it belongs before the key frame
+                    pos = int(np.searchsorted(seek.pts, pts))
+                    if pos != n_seen or pos >= seek.n_frames or seek.pts[pos] != pts:
+                        raise OptivibError(f"{self.path}: after seeking, frame {n_seen} has time stamp {pts}, "
+                                           f"the index expects {seek.pts[min(n_seen, seek.n_frames - 1)]}; "
+                                           f"the file is not frame-accurately seekable")
                 index = n_seen
                 n_seen += 1
                 self.n_seen = n_seen
@@ -775,7 +869,7 @@ def _list_pattern(pattern: str) -> list[str]:
 
 def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_hz: float | None = None,
                start: int = 0, stop: int | None = None, prefetch: int = 0,
-               decoder_threads: int | None = None) -> VideoSource:
+               decoder_threads: int | None = None, seek_index: FrameIndex | None = None) -> VideoSource:
     """Open a video file, image sequence or ``.npy`` stack as a stream of luma frames.
 
     Parameters
@@ -799,7 +893,8 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
         Frame range ``start <= index < stop`` (``stop=None``: to the end).
         Frame numbers and times refer to the whole source: the first frame
         yielded has ``index == start`` and its true timestamp.  Containers
-        are decoded from the beginning up to ``start`` (seeking is inexact).
+        are decoded from the beginning up to ``start`` (seeking by time is
+        inexact), unless ``seek_index`` is given.
     prefetch : int, optional
         If > 0, decode in a background thread up to ``prefetch`` frames
         ahead of the consumer (PyAV releases the GIL while decoding).  The
@@ -809,6 +904,12 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
         core).  While a tracker computes on one core, a decoder that keeps
         to the others (:func:`decoder_threads_beside_tracking`) loses less
         to switching than one that spreads over all of them.
+    seek_index : FrameIndex, optional
+        The container's :func:`frame_index`: the reader then seeks to the key
+        frame before ``start`` and decodes from there, checking every frame's
+        time stamp against the index (an :class:`~optivib.OptivibError` while
+        iterating if they disagree).  The frames are those of a pass from the
+        beginning.
 
     Returns
     -------
@@ -865,6 +966,8 @@ def open_video(source: str | os.PathLike | Sequence[str | os.PathLike], *, fps_h
     if decoder_threads is not None:
         decoder_threads = _check_int("decoder_threads", decoder_threads, 1)
     backend = _backend_for(source, decoder_threads)
+    if seek_index is not None and backend.kind == "container":
+        backend.seek_index = seek_index
     if backend.n_total == 0 and backend.kind != "container":
         raise OptivibError(f"{backend.path}: no frames (the stack is empty)")
     if backend.n_total is not None and backend.kind != "container" and start >= backend.n_total:

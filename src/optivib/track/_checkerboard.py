@@ -71,6 +71,15 @@ _PAD = 4  # template pixels kept around every window for the spline support
 # track, and kept if it moved at most this far from the prediction (well inside the fine registration's basin)
 _FAST_STEP_PX = 0.5
 _SHARPNESS_LIMIT_PX = 1.0  # total edge blur below which aliasing biases sub-pixel shifts (see _edge_sigma_px)
+# what carries from one frame to the next is rounded to binary fractions: the start of the fine registration
+# (position 1/32 px, gain 2^-10, offset 1/16 of a grey level; far inside its basin).  A frame's result then
+# depends on the previous frames only through these rounded values, so a chunk of the recording that starts a
+# few frames early reaches the serial run's state bit for bit (optivib.scaleout)
+_START_PX, _START_GAIN, _START_OFFSET = 2.0 ** -5, 2.0 ** -10, 2.0 ** -4
+
+
+def _rounded(x, step: float):
+    return np.round(np.asarray(x, dtype=np.float64) / step) * step
 
 
 def _blur_target_px(edge_sigma_px: float) -> float:
@@ -314,6 +323,21 @@ class _Tracker:
         self.lk_criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 
     # -- template -------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        # the phase caches only save recomputation (their entries depend on the template alone): a copy
+        # sent to a worker starts them empty
+        st = dict(self.__dict__)
+        for k in ("_cache_t", "_cache_c", "_cache_p"):
+            st[k] = PhaseCache()
+        st.pop("cv2", None)
+        return st
+
+    def __setstate__(self, st: dict) -> None:
+        import cv2
+
+        self.__dict__.update(st)
+        self.cv2 = cv2
+
     def _lowpass(self, a: np.ndarray) -> np.ndarray:
         if self.prefilter <= 0:
             return a
@@ -427,7 +451,8 @@ class _Tracker:
         sub = self._lowpass(img[fy0:fy1, fx0:fx1].astype(np.float64))
         sorg = org + np.array([fx0, fy0], dtype=np.float64)
         ws_t = WindowSet(self.C, self.t_org - sorg, ws_full.x0, ws_full.y0, ws_full.shape)
-        rt = register_windows(sub, ws_t, p_coarse, gain0=self.last_gain, offset0=self.last_offset,
+        rt = register_windows(sub, ws_t, p_coarse, gain0=max(float(_rounded(self.last_gain, _START_GAIN)), _START_GAIN),
+                              offset0=float(_rounded(self.last_offset, _START_OFFSET)),
                               prefilter_sigma_px=self.prefilter, prefiltered=True, cache=cache)
         if fast and not (rt.converged[0] and rt.inside[0] and rt.ncc[0] >= self.min_ncc
                          and np.linalg.norm(rt.p_xy_px[0] - p_pred) <= _FAST_STEP_PX):
@@ -554,6 +579,9 @@ class CheckerboardTracker(FrameTracker):
     """A checkerboard marker, frame by frame (:class:`~optivib.track._pipeline.FrameTracker`); see
     :func:`track_checkerboard` for the method and the parameters."""
 
+    splittable = True
+    run_in_frames = 8  # the rounded start state is the serial run's after one or two frames
+
     def __init__(self, board_size: tuple[int, int], *, roi=None, name: str = "marker", n_template_frames: int = 30,
                  fb_threshold_px: float = 0.5, min_ncc: float = 0.9, max_residual_ratio: float = 3.0,
                  lk_window_px: int | None = None, reacquire_every: int = 1,
@@ -567,6 +595,7 @@ class CheckerboardTracker(FrameTracker):
         self.frames: list[int] = []
         self.times: list[float] = []
         self.results: list[_FrameResult] = []
+        self.n_checked = 0  # results[:n_checked] have been through the residual test (in finish)
 
     def start(self, frames) -> None:
         self.t_start = time.perf_counter()
@@ -612,16 +641,12 @@ class CheckerboardTracker(FrameTracker):
         self.recent: deque = deque([None, None], maxlen=2)
         self.last_located = zero
         self.prev_crop = None
-        warm = []
         p_prev = zero
         for i, t, im in crops:
             res = tr.process(im, org, p_prev)
             res.duplicate = self._is_duplicate(im, org)
-            self.noise.add(res)
             if res.valid:
                 p_prev = res.target_p
-            warm.append((i, t, res))
-        for i, t, res in warm:
             self._record(i, t, res)
         self.lost = not self.results[-1].located
         self.attempts = 0
@@ -629,11 +654,12 @@ class CheckerboardTracker(FrameTracker):
     def _predict(self) -> np.ndarray:
         recent = self.recent
         if recent[0] is not None and recent[1] is not None:
-            return 2 * recent[1] - recent[0]  # constant velocity
-        return self.last_located
+            return _rounded(2 * recent[1] - recent[0], _START_PX)  # constant velocity
+        return _rounded(self.last_located, _START_PX)
 
     def _record(self, index, t_s, res) -> None:
-        res = self.noise.check(res)
+        # the residual test against the running noise reference is made in finish, over the record in
+        # order: it does not steer the tracking, so the frames of a chunk do not depend on it
         self.frames.append(int(index))
         self.times.append(float(t_s))
         self.results.append(res)
@@ -642,6 +668,24 @@ class CheckerboardTracker(FrameTracker):
         self.recent.append(p)
         if p is not None:
             self.last_located = p
+
+    def handover_state(self) -> bytes:
+        import pickle
+
+        tr = self.tr
+        recent = [None if p is None else np.asarray(p, np.float64).tobytes() for p in self.recent]
+        return pickle.dumps((recent, np.asarray(self.last_located, np.float64).tobytes(), self.last_valid,
+                             self.lost, self.attempts, float(tr.last_gain), float(tr.last_offset),
+                             None if self.prev_crop is None else self.prev_crop.tobytes()))
+
+    def recorded(self):
+        return self.frames, self.times, self.results
+
+    def extend_recorded(self, records) -> None:
+        frames, times, results = records
+        self.frames.extend(frames)
+        self.times.extend(times)
+        self.results.extend(results)
 
     def _is_duplicate(self, im, o) -> bool:
         """The marker region is bit-identical to the previous frame's (a codec's skipped frame)."""
@@ -674,7 +718,6 @@ class CheckerboardTracker(FrameTracker):
         else:
             res = tr.process(im, full_org, p_pred, fast=self.last_valid)
         res.duplicate = self._is_duplicate(im, full_org)
-        self.noise.add(res)
         self.lost = not res.located
         if self.lost:
             self.attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else self.attempts
@@ -682,8 +725,13 @@ class CheckerboardTracker(FrameTracker):
 
     def _forget_recorded(self) -> None:
         self.frames, self.times, self.results = [], [], []
+        self.n_checked = 0
 
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
+        for k in range(self.n_checked, len(self.results)):
+            self.noise.add(self.results[k])
+            self.results[k] = self.noise.check(self.results[k])
+        self.n_checked = len(self.results)
         tr, results, roi = self.tr, self.results, self.roi
         elapsed = time.perf_counter() - self.t_start
         settings = dict(method="checkerboard", board_size=list(self.board_size),

@@ -20,7 +20,8 @@ the tracker and shared by all its targets and points.
 from __future__ import annotations
 
 import abc
-from typing import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from .._errors import OptivibError
 from ._frames import first_frame, first_frames, truncation
 from ._result import Tracks
 
-__all__ = ["FrameTracker", "run_trackers"]
+__all__ = ["FrameTracker", "Started", "finish_trackers", "run_trackers", "start_trackers"]
 
 
 class FrameTracker(abc.ABC):
@@ -75,6 +76,77 @@ class FrameTracker(abc.ABC):
     def _forget_recorded(self) -> None:
         raise NotImplementedError(f"{type(self).__name__} cannot be drained")
 
+    # -- splitting a recording among workers (optivib.scaleout) -------------------------------
+    #: a recording may be cut into chunks tracked apart: a frame's result depends only on the reference
+    #: built by :meth:`start`, the frame, and a small state (:meth:`handover_state`) that the
+    #: ``run_in_frames`` frames before a chunk rebuild bit for bit (the run-in's results are dropped)
+    splittable: bool = False
+    run_in_frames: int = 0
+    #: why a tracker that is not splittable is not (said in run.json when a run had to stay serial)
+    not_splittable_because: str = "its frames depend on the previous ones beyond a state that can be rebuilt"
+
+    def handover_state(self) -> bytes:
+        """Everything that carries from one frame to the next, exactly (bytes compared bit for bit): a
+        chunk whose run-in ends in the state the previous chunk ended in has the serial run's results."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be split")
+
+    def recorded(self):
+        """The per-frame records since :meth:`start` or :meth:`_forget_recorded` (picklable), for
+        :meth:`extend_recorded` of the tracker that merges the chunks."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be split")
+
+    def extend_recorded(self, records) -> None:
+        """Append another tracker's :meth:`recorded` (the frames that follow this tracker's)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be split")
+
+
+def start_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video") -> "Started":
+    """Start ``trackers`` on the first frames of ``video`` (their warm-up); the rest of the pass is the
+    :class:`Started`'s ``frames`` (see :func:`run_trackers`)."""
+    from ..io import Frame
+
+    it, first, img0, total = first_frame(video, source_name)
+    n_warm = max(max(int(tr.warmup_frames), 1) for tr in trackers)
+
+    def checked(fr):
+        im = np.asarray(fr.image)
+        if im.shape != img0.shape:
+            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
+        return fr if im is fr.image else Frame(index=fr.index, t_s=fr.t_s, image=im)
+
+    buf = [checked(Frame(index=int(i), t_s=float(t), image=im)) for i, t, im in first_frames(first, img0, it, n_warm)]
+    for tr in trackers:
+        k = min(max(int(tr.warmup_frames), 1), len(buf))
+        tr.start(buf[:k])
+        for fr in buf[k:]:
+            tr.step(fr)
+    return Started(frames=it, checked=checked, done=len(buf), total=total, last_index=int(buf[-1].index),
+                   image_shape=tuple(img0.shape))
+
+
+@dataclass
+class Started:
+    """What :func:`start_trackers` leaves: the rest of the pass and how far the warm-up went."""
+
+    frames: Iterator            # the frames after the warm-up
+    checked: Callable           # frame -> frame, raising if its shape is not the first one's
+    done: int                   # frames taken by the warm-up
+    total: int | None           # frames of the pass, if known
+    last_index: int             # index of the last warm-up frame
+    image_shape: tuple
+
+
+def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: str, *,
+                    correct_locking: bool = True) -> list[list[Tracks]]:
+    """Each tracker's :meth:`~FrameTracker.finish`, with the pixel-locking correction (see :func:`run_trackers`)."""
+    results = [tr.finish(truncated, message) for tr in trackers]
+    if not correct_locking:
+        return results
+    from ._locking import correct_pixel_locking
+
+    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
+                                   lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
+
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
                  progress: Callable[[int, int | None], None] | None = None,
@@ -102,39 +174,16 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         No frames, a first image that is not grey, a frame whose shape differs from the first one's,
         or what a tracker's :meth:`~FrameTracker.start` raises.
     """
-    from ..io import Frame
-
-    it, first, img0, total = first_frame(video, source_name)
-    n_warm = max(max(int(tr.warmup_frames), 1) for tr in trackers)
-
-    def checked(fr):
-        im = np.asarray(fr.image)
-        if im.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
-        return fr if im is fr.image else Frame(index=fr.index, t_s=fr.t_s, image=im)
-
-    buf = [checked(Frame(index=int(i), t_s=float(t), image=im)) for i, t, im in first_frames(first, img0, it, n_warm)]
-    for tr in trackers:
-        k = min(max(int(tr.warmup_frames), 1), len(buf))
-        tr.start(buf[:k])
-        for fr in buf[k:]:
-            tr.step(fr)
-    done = len(buf)
-    del buf
+    st = start_trackers(video, trackers, source_name=source_name)
+    done, total = st.done, st.total
     if progress is not None:
         progress(done, total)
-    for fr in it:
-        fr = checked(fr)
+    for fr in st.frames:
+        fr = st.checked(fr)
         for tr in trackers:
             tr.step(fr)
         done += 1
         if progress is not None:
             progress(done, total)
     truncated, msg = truncation(video)
-    results = [tr.finish(truncated, msg) for tr in trackers]
-    if not correct_locking:
-        return results
-    from ._locking import correct_pixel_locking
-
-    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
-                                   lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
+    return finish_trackers(trackers, truncated, msg, correct_locking=correct_locking)
