@@ -719,8 +719,8 @@ class CheckerboardTracker(FrameTracker):
             res = tr.process(im, full_org, p_pred, fast=self.last_valid)
         res.duplicate = self._is_duplicate(im, full_org)
         self.lost = not res.located
-        if self.lost:
-            self.attempts = 0 if res.target_reason != Reason.NOT_ACQUIRED else self.attempts
+        if res.target_reason != Reason.NOT_ACQUIRED:
+            self.attempts = 0  # found, or just lost: a new re-acquisition schedule starts with the next loss
         self._record(fr.index, fr.t_s, res)
 
     def _forget_recorded(self) -> None:

@@ -218,6 +218,11 @@ class PhaseCache:
     (:func:`select_pixels`, on the template at the window's own grid) and its ``J1`` holds only their
     columns; :meth:`selection` gives them.
 
+    An entry is the same bits whenever and with whichever other windows it was computed
+    (``sample_windows(batch_invariant=True)``): a registration's result does not depend on what the
+    cache held before, so a copy of a tracker started with an empty cache (on a Dask worker,
+    :mod:`optivib.scaleout`) gives the results of the original.
+
     One cache belongs to one template (its spline coefficients) and one window shape: clear it when
     the template changes, or :meth:`forget` the windows whose content changed.
     """
@@ -285,7 +290,8 @@ class PhaseCache:
                 self._sel.update((keys[k], None) for k in todo)
             else:
                 m = np.asarray(todo)
-                V, Vx, Vy = sample_windows(ws.C, ws.x0[m].astype(np.float64), ws.y0[m].astype(np.float64), ws.shape)
+                V, Vx, Vy = sample_windows(ws.C, ws.x0[m].astype(np.float64), ws.y0[m].astype(np.float64), ws.shape,
+                                           batch_invariant=True)
                 for j, k in enumerate(todo):
                     self._sel[keys[k]] = select_pixels(V[j], Vx[j], Vy[j])
         return [self._sel[key] for key in keys]
@@ -317,11 +323,11 @@ class PhaseCache:
         """Entries of windows ``m`` of ``ws`` at cells ``(cx, cy)`` (one batched sampling)."""
         K = self.cells
         sel = self.selection(WindowSet(ws.C, ws.origin_xy_px, ws.x0[m], ws.y0[m], ws.shape))
-        V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx / K, ws.y0[m] + cy / K, ws.shape)
+        V, Vx, Vy = sample_windows(ws.C, ws.x0[m] + cx / K, ws.y0[m] + cy / K, ws.shape, batch_invariant=True)
         h, w = ws.shape
         J1 = np.stack([-Vx, -Vy, V, np.ones_like(V)], axis=1).reshape(m.size, 4, h * w)
         J1 = [J if q is None else np.ascontiguousarray(J[:, q]) for J, q in zip(J1, sel)]
-        A1 = np.stack([J @ J.T for J in J1]).astype(np.float64)
+        A1 = np.stack([np.einsum("ip,jp->ij", J, J, optimize=False) for J in J1]).astype(np.float64)  # no BLAS
         try:
             A1inv = np.linalg.inv(A1)
         except np.linalg.LinAlgError:

@@ -143,8 +143,13 @@ def _sample_one(C, kx, ky, wx, dwx, wy, dwy, shape, derivatives):
     return V, Vx, Vy
 
 
+def _einsum_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` over stacks of matrices, summed in a fixed order (no BLAS)."""
+    return np.einsum("...ij,...jk->...ik", a, b, optimize=False)
+
+
 def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[int, int],
-                   derivatives: bool = True):
+                   derivatives: bool = True, batch_invariant: bool = False):
     """Sample the spline at ``(x0[n] + j, y0[n] + i)`` for ``i < shape[0]``, ``j < shape[1]``.
 
     Parameters
@@ -159,6 +164,12 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
         ``(h, w)`` of each window.
     derivatives : bool
         Also return ``dT/dx`` and ``dT/dy``.
+    batch_invariant : bool
+        A window's values are the same bits whichever windows are sampled with it and however many
+        threads the BLAS library runs: the sums run in one fixed order (:func:`numpy.einsum`, not
+        the matrix products, which take another order for a single window and split the work among
+        threads), at some cost in speed.  What a cache of the template's Jacobians needs, so that its
+        entries do not depend on when, with what, or on which machine's thread settings they were computed.
 
     Returns
     -------
@@ -178,18 +189,19 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
             or ky.max() + h + SUPPORT_HI > C.shape[0]):
         raise IndexError("window support outside the coefficient array")
     n = x0.size
-    if n == 1:
+    if n == 1 and not batch_invariant:
         return _sample_one(C, int(kx[0]), int(ky[0]), wx[0], dwx[0], wy[0], dwy[0], shape, derivatives)
     ext = ORDER  # extra rows / columns of support
     block = blocks(C, (h + ext, w + ext))[ky - SUPPORT_LO, kx - SUPPORT_LO]  # (n, h+ext, w+ext)
     # the separable filter passes as products with banded matrices, batched over the windows
+    mm = _einsum_matmul if batch_invariant else np.matmul
     bx = _banded(wx, w)
-    ax = block @ bx                              # (n, h+ext, w)
+    ax = mm(block, bx)                           # (n, h+ext, w)
     by = _banded(wy, h).transpose(0, 2, 1)       # (n, h, h+ext)
-    V = by @ ax
+    V = mm(by, ax)
     if derivatives:
-        Vx = by @ (block @ _banded(dwx, w))
-        Vy = _banded(dwy, h).transpose(0, 2, 1) @ ax
+        Vx = mm(by, mm(block, _banded(dwx, w)))
+        Vy = mm(_banded(dwy, h).transpose(0, 2, 1), ax)
     if derivatives:
         return V, Vx, Vy
     return V
