@@ -54,7 +54,7 @@ def _same(a, b):
         assert np.nanmax(np.abs(x - y)) <= 1e-9, name
     for name in ("target_valid", "target_reason", "point_valid", "point_reason"):
         np.testing.assert_array_equal(getattr(ta, name), getattr(tb, name), err_msg=name)
-    assert ta.settings["pixel_locking"] == tb.settings["pixel_locking"]
+    assert json.dumps(ta.settings["pixel_locking"], default=str) == json.dumps(tb.settings["pixel_locking"], default=str)
     for f in ("points", "targets"):
         assert a.files[f].read_bytes() == b.files[f].read_bytes(), f
 
