@@ -34,7 +34,8 @@ def write_indexed_h264(scene, path, *, gop: int = 25, b_frames: int = 2, crf: in
     with av.open(str(path), "w") as c:
         st = c.add_stream("libx264", rate=Fraction(int(scene.fps_hz)))
         st.width, st.height, st.pix_fmt = w, h, "yuv420p"
-        st.options = {"preset": "veryfast", "g": str(gop), "bf": str(b_frames), "crf": str(crf)}
+        # no extra key frames at scene cuts (an occlusion is one): key frames every `gop` frames exactly
+        st.options = {"preset": "veryfast", "g": str(gop), "bf": str(b_frames), "crf": str(crf), "sc_threshold": "0"}
         chroma = np.full((h // 2, w), 128, np.uint8)
         for k in range(scene.n_frames):
             img = scene.render(k)

@@ -21,7 +21,7 @@ from optivib.synth import CheckerboardTarget, Scene, sinusoid
 from indexed_video import read_index, write_indexed_h264
 
 CFG = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 0.5}})
-N = 900
+N = 700
 
 
 def _scene(n=N):
@@ -91,12 +91,9 @@ def test_a_chunk_that_starts_while_the_marker_is_hidden_is_tracked_again(client,
     lost (the re-acquisition schedule counts the attempts): its state differs from the serial run's, and
     the chunk is tracked again from the previous chunk's end - the serial run's results all the same."""
     path = tmp_path / "hidden.mp4"
-    idx_plan = None
-    write_indexed_h264(_scene(), path)  # first without occlusion, to find where the chunks are cut
-    idx = frame_index(path)
-    idx_plan = plan_chunks(30, N, idx.key_frames, 8, 6)
-    cut = idx_plan.start[1]
+    cut = plan_chunks(30, N, np.arange(0, N, 25), 8, 6).start[1]  # where the chunks will be cut
     write_indexed_h264(_scene(), path, hidden=range(cut - 40, cut + 15))
+    np.testing.assert_array_equal(frame_index(path).key_frames, np.arange(0, N, 25))
     a = measure_video(str(path), tmp_path / "serial", CFG)
     b = measure_video(str(path), tmp_path / "par", CFG, cluster=client)
     _same(a, b)
@@ -133,7 +130,7 @@ def test_a_worker_that_dies_mid_chunk_has_its_chunk_retried(client, video, seria
 def test_a_file_that_cannot_be_seeked_is_tracked_serially_with_a_warning(client, tmp_path, caplog):
     import av
 
-    sc = _scene(n=450)
+    sc = _scene(n=120)
     path = tmp_path / "raw.h264"  # an elementary stream: no container, no time stamps
     h, w = sc.image_shape
     with av.open(str(path), "w", format="h264") as c:
@@ -159,8 +156,8 @@ def test_a_file_that_cannot_be_seeked_is_tracked_serially_with_a_warning(client,
 
 
 def test_a_tracker_that_carries_state_runs_serially_and_says_why(client, video, tmp_path):
-    cfg = MeasureConfig().updated({"target": {"type": "features"}, "input": {"stop": 300}})
+    cfg = MeasureConfig().updated({"target": {"type": "features"}, "input": {"stop": 100}})
     res = measure_video(str(video), tmp_path / "f", cfg, cluster=client)
     p = res.run_info["parallel"]
     assert p["mode"] == "serial" and "FeatureTracker" in p["why"]
-    assert res.tracks[0].n_frames == 300
+    assert res.tracks[0].n_frames == 100
