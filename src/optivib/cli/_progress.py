@@ -14,28 +14,33 @@ class ProgressBar:
     length of the input is unknown.
     """
 
-    def __init__(self, label: str = "frames", enabled: bool = True, force: bool = False, width: int = 30):
+    def __init__(self, label: str = "frames", enabled: bool = True, force: bool = False, width: int = 30,
+                 rate: bool = True):
         self.label = label
+        self.rate = rate
         self.enabled = enabled and (force or sys.stderr.isatty())
         self.width = width
         self._t0 = time.perf_counter()
         self._last = 0.0
         self._drawn = False
 
-    def __call__(self, done: int, total: int | None = None) -> None:
+    def __call__(self, done: int, total: int | None = None, note: str = "") -> None:
+        """Draw ``done`` of ``total``; ``note`` is appended (e.g. a second rate)."""
         if not self.enabled:
             return
         now = time.perf_counter()
         if now - self._last < 0.1 and (total is None or done < total):
             return
         self._last = now
-        rate = done / max(now - self._t0, 1e-9)
+        rate = f" {done / max(now - self._t0, 1e-9):.1f} {self.label}/s" if self.rate else ""
         if total:
             filled = int(self.width * min(done / total, 1.0))
             bar = "#" * filled + " " * (self.width - filled)
-            text = f"\r[{bar}] {done}/{total} {self.label} {rate:.1f} {self.label}/s"
+            text = f"\r[{bar}] {done}/{total} {self.label}{rate}"
         else:
-            text = f"\r{done} {self.label} {rate:.1f} {self.label}/s"
+            text = f"\r{done} {self.label}{rate}"
+        if note:
+            text += f", {note}"
         sys.stderr.write(text)
         sys.stderr.flush()
         self._drawn = True
@@ -47,7 +52,7 @@ class ProgressBar:
             self._drawn = False
 
 
-def progress_for(ctx_obj: dict | None, label: str = "frames") -> ProgressBar:
+def progress_for(ctx_obj: dict | None, label: str = "frames", rate: bool = True) -> ProgressBar:
     """The bar a command should use, honouring ``-q``."""
     quiet = (ctx_obj or {}).get("quiet", 0)
-    return ProgressBar(label=label, enabled=quiet == 0)
+    return ProgressBar(label=label, enabled=quiet == 0, rate=rate)

@@ -24,6 +24,7 @@ from .._errors import OptivibError
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("optivib.cli._calibrate", "calibrate", "Calibrate a camera from checkerboard images (Zhang)."),
     "calibrate-angular": ("optivib.cli._calibrate_angular", "calibrate_angular", "Angular resolution of a telescope camera from known telescope rotations."),
+    "batch": ("optivib.cli._batch", "batch", "Track a campaign of recordings (a YAML manifest) into one folder each and a summary table."),
     "track": ("optivib.cli._track", "track", "Track a marker in a video; write points.csv, targets.csv, run.json."),
     "monitor": ("optivib.cli._monitor", "monitor", "Monitor a live source (stream, camera folder, device, file) into a SQLite store, with alarms."),
     "serve": ("optivib.cli._serve", "serve", "Serve a read-only web dashboard and JSON API of a monitoring store."),
