@@ -30,7 +30,7 @@ def _cli_config(args):
     ctx = track_command.make_context("track", ["clip.mkv", "-o", "out", *args])
     p = dict(ctx.params)
     config_path = p.pop("config_path")
-    p.pop("video"), p.pop("outdir")
+    p.pop("video"), p.pop("outdir"), p.pop("workers"), p.pop("scheduler")
     return config_from_options(ctx, config_path, p)
 
 

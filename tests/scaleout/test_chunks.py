@@ -91,12 +91,15 @@ def test_a_chunk_that_starts_while_the_marker_is_hidden_is_tracked_again(client,
     lost (the re-acquisition schedule counts the attempts): its state differs from the serial run's, and
     the chunk is tracked again from the previous chunk's end - the serial run's results all the same."""
     path = tmp_path / "hidden.mp4"
-    cut = plan_chunks(30, N, np.arange(0, N, 25), 8, 6).start[1]  # where the chunks will be cut
+    start, stop = 3, N - 40  # (and a frame range: the warm-up from frame 3, the last chunk ends at stop)
+    cut = plan_chunks(start + 30, stop, np.arange(0, N, 25), 8, 6).start[1]  # where the chunks will be cut
     write_indexed_h264(_scene(), path, hidden=range(cut - 40, cut + 15))
     np.testing.assert_array_equal(frame_index(path).key_frames, np.arange(0, N, 25))
-    a = measure_video(str(path), tmp_path / "serial", CFG)
-    b = measure_video(str(path), tmp_path / "par", CFG, cluster=client)
+    cfg = CFG.updated({"input": {"start": start, "stop": stop}})
+    a = measure_video(str(path), tmp_path / "serial", cfg)
+    b = measure_video(str(path), tmp_path / "par", cfg, cluster=client)
     _same(a, b)
+    assert a.tracks[0].frame.tolist() == list(range(start, stop))
     hidden = (a.tracks[0].frame >= cut - 40) & (a.tracks[0].frame < cut + 15)
     assert not a.tracks[0].target_valid[hidden].any() and a.tracks[0].target_valid[~hidden].mean() > 0.97
     assert b.run_info["parallel"]["repaired"] == [1]

@@ -130,7 +130,7 @@ def read_manifest(path: str | os.PathLike) -> list[Recording]:
         raise OptivibError(f"{path}: cannot read the manifest ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise OptivibError(f"{path}: not a text file (expected a YAML manifest)") from None
-    base = path.parent
+    base = path.resolve().parent  # absolute: workers elsewhere find the recordings
     defaults: dict = {}
     if isinstance(doc, dict):
         bad = sorted(set(map(str, doc)) - {"defaults", "recordings"})

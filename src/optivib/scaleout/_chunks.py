@@ -61,11 +61,13 @@ class ChunkPlan:
         return len(self.start)
 
 
-def plan_chunks(first: int, end: int, key_frames: np.ndarray, run_in: int, n_chunks: int) -> ChunkPlan:
+def plan_chunks(first: int, end: int, key_frames: np.ndarray, run_in: int, n_chunks: int,
+                last_stop: int | None = None) -> ChunkPlan:
     """Cut the frames ``first <= index < end`` into at most ``n_chunks`` chunks of at least
     :data:`MIN_CHUNK_FRAMES` frames, near equal in length.  The first chunk starts at ``first``
     without a run-in (the tracker's state there is exact); every other one ``run_in`` frames after a
-    key frame, where its run-in starts.  The last one ends at ``end`` (``stop`` None: to the end)."""
+    key frame, where its run-in starts.  The last one's ``stop`` is ``last_stop`` (None: to the end of
+    the source, which then says whether it was cut short)."""
     n = end - first
     n_chunks = int(max(1, min(n_chunks, n // MIN_CHUNK_FRAMES)))
     keys = np.asarray(key_frames, np.int64)
@@ -81,7 +83,7 @@ def plan_chunks(first: int, end: int, key_frames: np.ndarray, run_in: int, n_chu
             chosen.append(c)
     starts = [first, *chosen]
     return ChunkPlan(run_in_start=(first, *(c - run_in for c in chosen)), start=tuple(starts),
-                     stop=(*chosen, None))
+                     stop=(*chosen, last_stop))
 
 
 @dataclass
@@ -161,8 +163,12 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
     OptivibError
         What a serial run raises; a chunk that failed on the cluster (after Dask's retries).
     """
+    import os
+
     from ..io import frame_index
 
+    # the workers may run elsewhere (another working folder, another machine on a shared file system)
+    source = [os.path.abspath(p) for p in source] if isinstance(source, (list, tuple)) else os.path.abspath(source)
     record: dict = {"mode": "serial"}
     why = None
     index = None
@@ -190,7 +196,8 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
         key_frames = index.key_frames if index is not None else np.arange(end, dtype=np.int64)
         from ._cluster import n_workers
 
-        plan = plan_chunks(first, end, key_frames, tracker.run_in_frames, CHUNKS_PER_WORKER * n_workers(client))
+        plan = plan_chunks(first, end, key_frames, tracker.run_in_frames, CHUNKS_PER_WORKER * n_workers(client),
+                           last_stop=video.stop)
         if len(plan) < 2:
             why = f"{end - first} frames after the warm-up: too few to split (chunks of {MIN_CHUNK_FRAMES}+)"
             plan = None
