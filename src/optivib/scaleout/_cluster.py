@@ -57,8 +57,14 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None, *,
         return
     if int(workers) < 1:
         raise OptivibError(f"--workers: expected at least 1 worker, got {workers}")
-    cluster = dist.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
-                                dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    import dask
+
+    # Dask's nannies set MALLOC_TRIM_THRESHOLD_ in their workers, which turns off glibc's adaptive mmap
+    # threshold: every frame buffer (2 MB at 1080p) is then a fresh mmap, zeroed page by page, and a
+    # worker tracks ~20 % fewer frames per second.  Unset here (Dask's documented way: None)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        cluster = dist.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
     try:
         client = dist.Client(cluster, set_as_default=False)
         try:
