@@ -72,7 +72,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         Anything :func:`optivib.io.open_video` accepts, or an already opened
         iterable of frames (e.g. :meth:`optivib.synth.Scene.frames` wrapped).
     outdir : path
-        Output folder (created).  Every file is written atomically; ``run.json``
+        Output folder (created when the results are written: a run that fails creates nothing).  Every file is written atomically; ``run.json``
         is written last, says whether the input was complete and records the
         effective ``config`` (which ``optivib track --config run.json`` takes back).
     config : MeasureConfig, optional
@@ -99,7 +99,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     >>> cfg.target.board, cfg.scale.mm_per_px
     ((3, 3), 0.5)
     """
-    from .io import decoder_threads_beside_tracking, ensure_output_dir, open_video
+    from .io import check_output_dir, decoder_threads_beside_tracking, ensure_output_dir, open_video
     from .io._video import is_lossy
     from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
     from .track import run_trackers
@@ -108,7 +108,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     config = (MeasureConfig() if config is None else config).validate()
     tgt, sc = config.target, config.scale
     references = list(tgt.references)
-    outdir = ensure_output_dir(outdir)
+    outdir = check_output_dir(outdir)  # created when the results are written: a failed run leaves nothing
     # read the small inputs first, so a bad file fails before the long work
     scaling = Scaling(config)
     camera = scaling.camera
@@ -155,6 +155,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
     tracks_list, disps = scaling(tracks_list)
     have_mm = any(d is not None for d in disps)
+    ensure_output_dir(outdir)
     files = {"points": outdir / "points.csv", "targets": outdir / "targets.csv", "run": outdir / "run.json"}
     write_points_csv(files["points"], tracks_list, disps if have_mm else None)
     write_targets_csv(files["targets"], tracks_list, disps if have_mm else None)

@@ -95,6 +95,8 @@ def test_end_to_end(targets_csv, tmp_path, capsys):
     table = captured.out.strip().splitlines()
     assert table[0].split() == ["rank", "f_hz", "amplitude_mm"]
     assert [float(r.split()[1]) for r in table[1:]] == pytest.approx([5.55, 17.2], rel=1e-3)
+    # printed to a tenth of the 0.1 Hz bin, not to six decimals (issue 16)
+    assert [r.split()[1] for r in table[1:]] == ["5.55", "17.20"]
     assert "2 invalid samples" in captured.err  # the gap is reported on stderr
 
 

@@ -154,7 +154,7 @@ def test_bad_input_is_one_line_error_and_no_output(case, video, tmp_path, capsys
         needle = ["cam.yaml"]
     code, _, err = _run(args, capsys)
     _one_line_error(code, err, *needle)
-    assert not (out / "targets.csv").exists() and not (out / "run.json").exists()
+    assert not out.exists()  # not even an empty folder (issue 16)
 
 
 def test_unwritable_output_folder(video, tmp_path, capsys):
@@ -172,7 +172,7 @@ def test_truncated_video_keeps_frames_and_says_so(scene, tmp_path, capsys):
     cut.write_bytes(data[: int(len(data) * 0.6)])
     out = tmp_path / "out"
     code, _, err = _run(["-q", "track", str(cut), "--board", "3x3", "-o", str(out)], capsys)
-    assert code == 2, err  # not success: the outputs are incomplete
+    assert code == 4, err  # not success: the outputs are incomplete (2 is a usage error)
     assert "warning" in err and "complete=false" in err
     run = json.loads((out / "run.json").read_text())
     assert run["complete"] is False and run["input"]["truncated"] is True
@@ -231,3 +231,13 @@ def test_camera_and_extrinsics_columns(tmp_path, capsys):
     np.testing.assert_allclose(X, z_m * 1000.0, rtol=5e-3)  # the camera looks along world +X, 3 m away
     run = json.loads((out / "run.json").read_text())
     assert run["geometry"]["mode"] == "pnp" and run["geometry"]["world_frame"] == "boom"
+
+
+def test_exit_statuses_are_distinct(video, tmp_path, capsys):
+    """2 is click's usage error, 4 an incomplete result (above), 1 bad input: a script can tell them apart."""
+    code, _, err = _run(["track", str(video), "--board", "3x3", "--no-such-option", "-o", str(tmp_path / "o")],
+                        capsys)
+    assert code == 2 and "No such option" in err and not (tmp_path / "o").exists()
+    code, _, err = _run(["track", str(tmp_path / "missing.mp4"), "--board", "3x3", "-o", str(tmp_path / "o")],
+                        capsys)
+    assert code == 1

@@ -61,7 +61,7 @@ def test_a_campaign_gives_one_folder_per_recording_and_a_summary(campaign, tmp_p
     out = tmp_path / "out"
     code = main(["-q", "batch", str(campaign / "m.yaml"), "-o", str(out)])
     err = capsys.readouterr().err
-    assert code == 2 and "1 of 5 recordings failed" in err  # the broken file; the others went on
+    assert code == 4 and "1 of 5 recordings failed" in err  # the broken file; the others went on
     rows = _rows(out / "summary.csv")
     assert list(rows) == ["a", "b", "third", "broken", "d"]
     for name, f_hz in (("a", 4.1), ("b", 6.3), ("third", 3.2), ("d", 5.5)):

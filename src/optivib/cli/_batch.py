@@ -7,6 +7,7 @@ import time
 import click
 
 from ._cluster_options import cluster_for, cluster_options
+from .main import EXIT_INCOMPLETE
 
 
 @click.command("batch")
@@ -23,7 +24,7 @@ def batch(ctx, manifest, outroot, workers, scheduler):
     (spectrum: column, peaks, fmin_hz, fmax_hz, ...), over optional defaults:.  Everything is
     checked before anything starts.  A failing recording is recorded with its error and the others
     go on; a rerun skips the recordings already complete with the same input and settings, so an
-    interrupted batch is finished by running it again.  Exit status 2 if a recording failed.
+    interrupted batch is finished by running it again.  Exit status 4 if a recording failed.
 
     \b
     Example manifest:
@@ -70,4 +71,4 @@ def batch(ctx, manifest, outroot, workers, scheduler):
     if res.n_failed:
         click.echo(f"optivib batch: warning: {res.n_failed} of {len(res.rows)} recordings failed (see summary.csv)",
                    err=True)
-        ctx.exit(2)
+        ctx.exit(EXIT_INCOMPLETE)

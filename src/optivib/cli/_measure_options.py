@@ -152,7 +152,10 @@ _OPTIONS = [
                   help="Circles: search radius around the predicted position [default: radius/2 + 4 px]."),
     click.option("--reference", "references", multiple=True, metavar="NAME",
                   help="Static reference target: displacements of the others are relative to it (repeatable)."),
-    click.option("--fps", "fps_hz", type=float, metavar="HZ", help="Override the frame rate (time base), Hz."),
+    click.option("--fps", "fps_hz", type=float, metavar="HZ",
+                 help="True frame rate, Hz: times become frame / HZ, ignoring the container's time stamps. Needed "
+                      "for high-speed clips stored at a playback rate (e.g. 600 fps saved as 29.97) and for image "
+                      "sequences and .npy stacks (which have no times)."),
     click.option("--start", type=int, default=InputConfig.start,
                   show_default=True, metavar="FRAME", help="First frame to use."),
     click.option("--stop", type=int, metavar="FRAME", help="Stop before this frame."),

@@ -72,6 +72,12 @@ def _g(v: float) -> str:
 
 _FEW_PERIODS = 5.0  # a peak with fewer periods in the record is known only to about the resolution 1/T
 
+
+def _f_decimals(df_hz: float) -> int:
+    """Decimals of a peak frequency printed for a spectrum of bin width ``df_hz``: down to a tenth of a
+    bin (the interpolated peak of a clear tone is good to that; peaks.csv keeps every digit)."""
+    return max(0, int(math.ceil(-math.log10(df_hz / 10.0)))) if df_hz > 0 and math.isfinite(df_hz) else 6
+
 @click.command("spectrum", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("targets_csv", metavar="TARGETS_CSV")
 @click.option("--column", default=None, metavar="NAME",
@@ -241,8 +247,9 @@ def spectrum(targets_csv, column, target, window, nperseg, n_peaks, fmin, fmax,
         logger.warning("%s: no peak stands %.3g times above the noise floor%s", label, min_prominence,
                        " in the requested band" if fmin is not None or fmax is not None else "")
     click.echo(f"{'rank':>4}  {'f_hz':>12}  {amp_col:>14}")
+    nd = _f_decimals(spec.fs_hz / spec.n_samples)
     for i, (fk, ak) in enumerate(zip(peaks.f_hz, peaks.amplitude)):
-        click.echo(f"{i + 1:>4}  {fk:>12.6f}  {ak:>14.6g}")
+        click.echo(f"{i + 1:>4}  {fk:>12.{nd}f}  {ak:>14.6g}")
     record_s = spec.n_samples / spec.fs_hz
     for i, fk in enumerate(peaks.f_hz):
         if fk * record_s < _FEW_PERIODS:

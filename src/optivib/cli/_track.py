@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from ._cluster_options import cluster_for, cluster_options
+from .main import EXIT_INCOMPLETE
 from ._measure_options import config_from_options, measure_options
 
 
@@ -65,4 +66,4 @@ def track(ctx, video, config_path, outdir, workers, scheduler, **options):
         # and the exit status says so: a script must not take them for the whole recording
         click.echo(f"optivib track: warning: {tr.truncation_message or 'the video ended early'}; "
                    f"outputs hold the {tr.n_frames} frames read (run.json: complete=false)", err=True)
-        ctx.exit(2)
+        ctx.exit(EXIT_INCOMPLETE)

@@ -7,6 +7,7 @@ only when it is run, so ``optivib --help`` stays fast and heavy libraries
 Errors: an :class:`optivib.OptivibError` (bad input) is printed as one line
 ``optivib <command>: error: <message>`` on stderr with exit status 1.  Any
 other exception is a bug: one line, exit status 3, traceback only with ``-v``.
+The exit statuses are the ``EXIT_*`` constants below.
 """
 
 from __future__ import annotations
@@ -19,6 +20,11 @@ import click
 
 from .. import __version__
 from .._errors import OptivibError
+
+#: exit statuses: success; bad input (one line, nothing written); a usage error (click's: unknown option,
+#: missing argument); an internal error (a bug); finished, but the results are incomplete (the input was
+#: truncated, or recordings of a batch failed): the outputs hold what could be done and say so
+EXIT_OK, EXIT_BAD_INPUT, EXIT_USAGE, EXIT_INTERNAL, EXIT_INCOMPLETE = 0, 1, 2, 3, 4
 
 #: subcommand name -> (module, attribute, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -104,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except OptivibError as exc:
         click.echo(f"optivib {_command_name(args)}error: {exc}", err=True)
-        return 1
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         click.echo("optivib: interrupted", err=True)
         return 130
@@ -114,8 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else ""
         click.echo(f"optivib {_command_name(args)}internal error: {type(exc).__name__}: {msg} "
                    "(run with -v for the traceback)", err=True)
-        return 3
-    return 0
+        return EXIT_INTERNAL
+    return EXIT_OK
 
 
 def _command_name(args: list[str]) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .._errors import OptivibError
 
-__all__ = ["atomic_path", "atomic_write", "check_writable", "ensure_output_dir"]
+__all__ = ["atomic_path", "atomic_write", "check_output_dir", "check_writable", "ensure_output_dir"]
 
 
 def _file_mode() -> int:
@@ -40,6 +40,31 @@ def ensure_output_dir(path: str | os.PathLike) -> Path:
     if not p.is_dir():
         raise OptivibError(f"{p}: output path exists and is not a folder")
     check_writable(p, f"{p}: output folder")
+    return p
+
+
+def check_output_dir(path: str | os.PathLike) -> Path:
+    """Check, before the long work, that ``path`` is a writable folder or can be created as one; create
+    nothing (:func:`ensure_output_dir` creates it when the results are written, so a command that fails
+    leaves no empty folder behind).
+
+    Raises
+    ------
+    OptivibError
+        ``path`` is a file, or its nearest existing parent is not a writable folder.
+    """
+    p = Path(os.path.expanduser(os.fspath(path)))
+    if p.exists():
+        if not p.is_dir():
+            raise OptivibError(f"{p}: output path exists and is not a folder")
+        check_writable(p, f"{p}: output folder")
+        return p
+    parent = p.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OptivibError(f"{p}: cannot create output folder ({parent} is not a folder)")
+    check_writable(parent, f"{p}: cannot create output folder: {parent}")
     return p
 
 
