@@ -55,8 +55,9 @@ def _tree_peaks(proc, stop: threading.Event, peaks: dict) -> None:
                 cmd = " ".join(p.cmdline())
             except psutil.Error:
                 continue
-            role = "command" if p.pid == proc.pid else ("worker" if "spawn_main" in cmd or "multiprocessing" in cmd
-                                                         else "other")
+            # Dask's worker processes are multiprocessing spawns; its resource tracker is not a worker
+            role = ("command" if p.pid == proc.pid else
+                    "worker" if "spawn_main" in cmd and "resource_tracker" not in cmd else "other")
             old = peaks.get(p.pid, (role, 0))
             peaks[p.pid] = (role, max(old[1], rss))
         stop.wait(0.1)
