@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 import pytest
 
+from browser import console_messages, needs_chromium, run_chromium
 from optivib.cli.main import main
 from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_video
 
@@ -35,11 +36,8 @@ FPS = 50.0
 F_HZ = (2.0, 3.1)
 TOKEN = "t0ken-for-the-serve-tests-0123456789"
 TOKEN_ENV = "OPTIVIB_TEST_SERVE_TOKEN"
-CHROMIUM = shutil.which("chromium")
 SAMPLE_SQL = ("SELECT frame, t_s, t_utc, dx_px, dy_px, sigma_px, dx_mm, dy_mm, sigma_mm, valid, reason FROM samples "
               "WHERE run_id = ? AND target = ? ORDER BY t_s, frame")
-needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium): "
-                                                             "the dashboard's browser tests need it")
 
 
 @pytest.fixture(scope="module")
@@ -371,26 +369,11 @@ def test_bad_input_is_one_line_before_anything_listens(case, data, tmp_path, mon
 
 # -- the dashboard in a browser -----------------------------------------------------------------------------------
 
-def _chromium(url, tmp_path, *args):
-    """Headless chromium on ``url`` for 8 s of virtual time (the page's polls run); no network but 127.0.0.1."""
-    cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", f"--user-data-dir={tmp_path / 'profile'}",
-           "--no-first-run", "--no-default-browser-check", "--disable-extensions", "--disable-sync",
-           "--disable-background-networking", "--disable-component-update", "--no-proxy-server",
-           "--enable-logging=stderr", "--v=0", "--virtual-time-budget=8000", *args, url]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc
-
-
-def _console_messages(stderr, origin):
-    return [ln for ln in stderr.splitlines() if ("CONSOLE" in ln and origin in ln) or "Uncaught" in ln]
-
-
 @needs_chromium
 def test_the_dashboard_renders_the_store_in_a_browser(browser_server, data, tmp_path):
-    proc = _chromium(browser_server.url + "?token=" + TOKEN, tmp_path, "--dump-dom")
+    proc = run_chromium(browser_server.url + "?token=" + TOKEN, tmp_path, "--dump-dom")
     dom = proc.stdout
-    assert _console_messages(proc.stderr, browser_server.url.rstrip("/")) == []
+    assert console_messages(proc.stderr, browser_server.url.rstrip("/")) == []
     # the polls ran (with the token in their header: the API refuses them otherwise), without an error
     updates = re.search(r'<body data-updates="(\d+)"', dom)
     assert updates and int(updates.group(1)) >= 2 and 'class="status error"' not in dom
@@ -412,9 +395,9 @@ def test_the_dashboard_renders_the_store_in_a_browser(browser_server, data, tmp_
 @needs_chromium
 def test_the_dashboard_screenshot_shows_the_plots(browser_server, tmp_path):
     png = tmp_path / "dashboard.png"
-    proc = _chromium(browser_server.url + "?token=" + TOKEN, tmp_path, "--window-size=1280,900", "--hide-scrollbars",
+    proc = run_chromium(browser_server.url + "?token=" + TOKEN, tmp_path, "--window-size=1280,900", "--hide-scrollbars",
                      f"--screenshot={png}")
-    assert _console_messages(proc.stderr, browser_server.url.rstrip("/")) == []
+    assert console_messages(proc.stderr, browser_server.url.rstrip("/")) == []
     img = cv2.imread(str(png))
     assert img is not None and img.shape == (900, 1280, 3)
     assert np.unique(img.reshape(-1, 3), axis=0).shape[0] > 200 and img.std() > 20

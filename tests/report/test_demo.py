@@ -169,8 +169,8 @@ def test_cli_demo_short_run(tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["-q", "demo", "-o", str(out), "--duration", "2", "--seed", "1"]) == 0
     text = capsys.readouterr().out.strip().splitlines()
-    assert text == [f"report: {out / 'summary.md'}"]  # -q: only where the report is
-    assert (out / "summary.md").is_file() and (out / "recording.mp4").is_file()
+    assert text == [f"report: {out / 'report.html'} (and {out / 'summary.md'})"]  # -q: only where the report is
+    assert (out / "summary.md").is_file() and (out / "recording.mp4").is_file() and (out / "report.html").is_file()
     md = (out / "summary.md").read_text(encoding="utf-8")
     assert "2 s (200 frames)" in md and "--duration 2" in md and "--seed 1" in md
 
@@ -189,7 +189,7 @@ def test_cli_demo_prints_a_three_line_summary(demo, tmp_path, capsys, monkeypatc
     monkeypatch.setattr(mod, "run_demo", fake)
     assert main(["demo", "-o", str(tmp_path / "x"), "--crf", "12"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[0] == f"report: {res.files['summary']}"
+    assert lines[0] == f"report: {res.files['report']} (and {res.files['summary']})"
     assert len(lines) == 4
     assert lines[1].startswith("dy error ") and "800/800 frames valid" in lines[1]
     assert lines[2].startswith("modes: 3.2 Hz -> 3.20") and "11.7 Hz -> 11.6" in lines[2]

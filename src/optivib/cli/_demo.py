@@ -51,7 +51,7 @@ def demo(ctx, outdir, seed, duration_s, codec, crf):
         res = run_demo(outdir, seed=seed, config=config, progress=bar)
     finally:
         bar.close()
-    click.echo(f"report: {res.files['summary']}")
+    click.echo(f"report: {res.files['report']} (and {res.files['summary']})")
     if (ctx.obj or {}).get("quiet", 0):
         return
     cm = res.comparison_mm

@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "track": ("optivib.cli._track", "track", "Track a marker in a video; write points.csv, targets.csv, run.json."),
     "monitor": ("optivib.cli._monitor", "monitor", "Monitor a live source (stream, camera folder, device, file) into a SQLite store, with alarms."),
     "serve": ("optivib.cli._serve", "serve", "Serve a read-only web dashboard and JSON API of a monitoring store."),
+    "report": ("optivib.cli._report", "report", "One self-contained HTML report of a run folder (figures embedded)."),
     "spectrum": ("optivib.cli._spectrum", "spectrum", "Amplitude spectrum and dominant peaks of a displacement column."),
     "demo": ("optivib.cli._demo", "demo", "Render, track and report a synthetic vibrating-boom recording."),
     "station": ("optivib.cli._station", "station", "Record total-station angles, distance and tilt (GeoCOM); run a simulator."),

@@ -345,8 +345,8 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
         Output folder (created).  Receives the video, ``ground_truth.csv``,
         the outputs of :func:`optivib.measure.measure_video` (``points.csv``,
         ``targets.csv``, ``run.json``), ``displacement.png``,
-        ``spectrum.png``, ``summary.md`` and ``demo.json``; every file is
-        written atomically.
+        ``spectrum.png``, ``summary.md``, ``demo.json`` and ``report.html``
+        (:func:`optivib.report.write_report`); every file is written atomically.
     seed : int, default 0
         Seed of the sensor noise.
     config : DemoConfig, optional
@@ -468,6 +468,9 @@ def run_demo(outdir: str | os.PathLike = "optivib-demo", *, seed: int = 0, confi
     with atomic_write(files["json"]) as f:
         json.dump(_json_record(result), f, indent=2)
         f.write("\n")
+    from ._html import write_report
+
+    files["report"] = write_report(out)  # the page to send on: every figure above, embedded
     logger.info("demo: wrote %d files to %s in %.1f s", len(files), out, timing["total_s"])
     return result
 
