@@ -1,4 +1,5 @@
-"""The tracker's output files: ``points.csv``, ``targets.csv`` and ``run.json`` (schema in README)."""
+"""The tracker's output files: ``points.csv``, ``targets.csv`` and ``run.json`` (schema in
+``docs/reference/output-schema.md``)."""
 
 from __future__ import annotations
 

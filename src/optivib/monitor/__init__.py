@@ -2,7 +2,7 @@
 spectrum peaks, alarms (``optivib monitor``).
 
 :func:`run_monitor` is the loop (:mod:`optivib.monitor._run`), :class:`Store` the database
-(:mod:`optivib.monitor._store`, schema in its docstring and the README), :class:`LiveSource` the
+(:mod:`optivib.monitor._store`, schema in its docstring and ``docs/how-to/monitoring.md``), :class:`LiveSource` the
 sources, :func:`parse_alarms`/:func:`parse_sinks` the rules and where their changes go, and
 :func:`load_monitor_config` reads ``monitor.yaml``: the sections of :mod:`optivib.config` plus
 ``monitor`` (:class:`MonitorOptions`), ``alarms``, ``sinks`` and ``fusion`` (pose sources fused online,

@@ -1,6 +1,6 @@
 """The monitoring store: one SQLite file (WAL mode: readers never block the writer), schema versioned.
 
-Tables (schema version :data:`SCHEMA_VERSION`; the README's *Monitoring* section documents them):
+Tables (schema version :data:`SCHEMA_VERSION`; ``docs/how-to/monitoring.md`` documents them):
 
 ``meta``
     ``key, value``: ``schema_version``, ``created_utc``, ``optivib_version``.

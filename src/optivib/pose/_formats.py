@@ -745,6 +745,8 @@ def read_trajectory(path, *, format: str = "auto", times_path=None, **kwargs) ->
     **kwargs
         Passed to the reader (``name``, ``frame``, ``body``, ``euler``, ...).
 
+    Notes
+    -----
     ``path`` may also be ``BAG#TOPIC`` (ROS1 ``.bag``, ROS2 folder, ``.db3``, ``.mcap``; TF topics as
     ``BAG#/tf:PARENT->CHILD``): :func:`optivib.pose._ros.read_ros_trajectory`.
     """
