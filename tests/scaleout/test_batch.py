@@ -112,8 +112,12 @@ def test_a_killed_batch_is_finished_by_running_it_again(campaign, tmp_path):
                    for n in ("a", "b", "third", "broken", "d") if (out / n / "batch.json").exists()}
     assert {"a", "b"} <= set(done_before)
     mtimes = {n: (out / n / "points.csv").stat().st_mtime_ns for n in done_before if done_before[n] == "ok"}
-    summary = _rows(out / "summary.csv")  # complete as of the last finished recording
-    assert all(summary[n]["status"] == s for n, s in done_before.items())
+    # the summary never claims more than is done, and lags batch.json by at most the recording whose
+    # row was being published when the kill came (batch.json is written first: the rerun reuses it)
+    summary = _rows(out / "summary.csv")
+    claimed = {n for n, r in summary.items() if r["status"] != "pending"}
+    assert claimed <= set(done_before) and len(set(done_before) - claimed) <= 1
+    assert all(summary[n]["status"] == done_before[n] for n in claimed)
     res = run_batch(read_manifest(campaign / "m.yaml"), out)
     assert res.n_skipped == len(mtimes)  # nothing redone ...
     assert mtimes == {n: (out / n / "points.csv").stat().st_mtime_ns for n in mtimes}
