@@ -136,17 +136,6 @@ def _track_chunk(k: int, tracker_bytes: bytes, source, video_options: dict, seek
                         truncated=truncated, message=message, skipped=skipped)
 
 
-def _serial_rest(started, trackers, progress, done: int, total):
-    for fr in started.frames:
-        fr = started.checked(fr)
-        for tr in trackers:
-            tr.step(fr)
-        done += 1
-        if progress is not None:
-            progress(done, total)
-    return done
-
-
 def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_options: dict,
                      source_name: str = "video", progress: Callable[[int, int | None], None] | None = None,
                      correct_locking: bool = True):
@@ -184,9 +173,8 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
     elif kind not in ("images", "npy"):
         why = "the source is a stream of frames, not a file that can be read from any frame"
     started = start_trackers(video, [tracker], source_name=source_name)
-    done, total = started.done, started.total
     if progress is not None:
-        progress(done, total)
+        progress(started.done, started.total)
     first = started.last_index + 1
     end = (index.n_frames if index is not None else (video.start + video.n_frames if video.n_frames else None))
     if video.stop is not None and end is not None:
@@ -203,7 +191,7 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
             plan = None
     if plan is None:
         record["why"] = why
-        done = _serial_rest(started, [tracker], progress, done, total)
+        started.step([tracker], progress=progress)
         truncated, msg = truncation(video)
         return (finish_trackers([tracker], truncated, msg, correct_locking=correct_locking)[0], record,
                 list(video.skipped_frames), truncated, msg)
@@ -211,7 +199,7 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
     if close is not None:
         close()  # the serial pass stops after the warm-up
     chunks = _run_chunks(client, tracker, plan, source, video_options, index, started.image_shape, progress,
-                         done, total)
+                         started.done, started.total)
     if isinstance(chunks, str):  # a worker could not seek: serial, from the state after the warm-up
         log.warning("%s; tracking serially", chunks)
         record["why"] = chunks
@@ -219,11 +207,7 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
 
         rest = open_video(source, start=first, stop=video.stop, prefetch=4, **video_options)
         with rest:
-            for fr in rest:
-                tracker.step(started.checked(fr))
-                done += 1
-                if progress is not None:
-                    progress(done, total)
+            started.step([tracker], rest, progress=progress)
             truncated, msg = truncation(rest)
             skipped = list(video.skipped_frames) + list(rest.skipped_frames)
         return finish_trackers([tracker], truncated, msg, correct_locking=correct_locking)[0], record, skipped, \

@@ -135,6 +135,19 @@ class Started:
     last_index: int             # index of the last warm-up frame
     image_shape: tuple
 
+    def step(self, trackers: Sequence[FrameTracker], frames: Iterable | None = None,
+             progress: Callable[[int, int | None], None] | None = None) -> int:
+        """Step ``trackers`` through ``frames`` (default: the rest of the pass), each frame checked; the
+        frames done so far, warm-up included (also kept in ``done``)."""
+        for fr in self.frames if frames is None else frames:
+            fr = self.checked(fr)
+            for tr in trackers:
+                tr.step(fr)
+            self.done += 1
+            if progress is not None:
+                progress(self.done, self.total)
+        return self.done
+
 
 def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: str, *,
                     correct_locking: bool = True) -> list[list[Tracks]]:
@@ -175,15 +188,8 @@ def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_na
         or what a tracker's :meth:`~FrameTracker.start` raises.
     """
     st = start_trackers(video, trackers, source_name=source_name)
-    done, total = st.done, st.total
     if progress is not None:
-        progress(done, total)
-    for fr in st.frames:
-        fr = st.checked(fr)
-        for tr in trackers:
-            tr.step(fr)
-        done += 1
-        if progress is not None:
-            progress(done, total)
+        progress(st.done, st.total)
+    st.step(trackers, progress=progress)
     truncated, msg = truncation(video)
     return finish_trackers(trackers, truncated, msg, correct_locking=correct_locking)
