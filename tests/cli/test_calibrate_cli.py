@@ -74,6 +74,7 @@ def test_calibrate_folder_writes_yaml_plot_and_summary(capsys, left_dir, tmp_pat
     np.testing.assert_array_equal(cam.per_view_rms_px, lib.camera.per_view_rms_px)
     assert cam.view_names == tuple(str(left_dir / f.name) for f in LEFT)
     assert cam.flags == cv2.CALIB_FIX_ASPECT_RATIO and cam.board_size == (9, 6) and cam.square_size_mm == 25.0
+    assert cam.subpix_window_px == 11  # every setting the result depends on is in the file (issue 16)
 
     assert "13 views used, 0 skipped" in out
     assert f"RMS reprojection error {lib.camera.rms_px:.4f} px" in out

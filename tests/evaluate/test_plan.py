@@ -76,3 +76,17 @@ def test_plan_cli(tmp_path, capsys):
     with pytest.raises(OptivibError, match="--frames 0"):
         plan_precision(3.0, 1.0, 1.963, n_frames=0)
     assert np.isfinite(plan_precision(3.0, 1.0, 1.963).crlb_px)
+
+
+def test_the_plan_plot_draws_coinciding_curves_once():
+    """Under strong turbulence every target size gives the same precision: one line, labelled so,
+    instead of six on top of each other (issue 16); without turbulence one line per size."""
+    from optivib.report._plan_plots import plot_plan, precision_curves
+
+    dist = np.array([10.0, 20.0, 40.0])
+    for turb, n_lines in ((5.0, 1), (0.0, 3)):
+        curves = precision_curves([40.0, 60.0, 80.0], dist, 1.963, turbulence_arcsec=turb)
+        fig = plot_plan([], curves)
+        labels = [ln.get_label() for ln in fig.axes[1].lines]
+        assert len(labels) == n_lines, labels
+        assert ("turbulence-limited" in labels[0]) == (n_lines == 1)

@@ -284,5 +284,7 @@ def test_six_dof_fusion_section(demo):
     assert np.all(e["fused"].rms <= np.minimum(e["slam"].rms, e["marker"].rms) * 1.02)  # see tests/pose
     md = res.files["summary"].read_text(encoding="utf-8")
     assert "## 6-DOF TCP pose" in md and "HALT" in md
+    # the error tables are sub-sections of the pose section, not sections of their own (issue 16)
+    assert "\n### Mean absolute errors (against " in md and "\n## Mean absolute errors" not in md
     record = json.loads(res.files["json"].read_text())
     assert record["pose"]["lever_m"] == pytest.approx(list(pose.lever.l_m))

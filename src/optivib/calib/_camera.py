@@ -12,6 +12,7 @@ so OpenCV programs read it directly.  Keys::
     board_width, board_height          inner corners (cols, rows)
     square_size_mm                     float
     flags                              int, cv2.CALIB_* flags used
+    subpix_window_px                   int, half-window of the corner refinement (cornerSubPix), px
     view_names                         string, ';'-separated file names of the views used
     skipped_views                      string, ';'-separated file names where the board was not found
 
@@ -62,6 +63,9 @@ class CameraModel:
     square_size_mm : float
     flags : int
         ``cv2.CALIB_*`` flags used.
+    subpix_window_px : int or None
+        Half-window of the corners' sub-pixel refinement, px (None: not recorded, e.g. a file
+        written by another program).
     """
 
     camera_matrix: np.ndarray
@@ -75,6 +79,7 @@ class CameraModel:
     board_size: tuple[int, int] | None = None
     square_size_mm: float = float("nan")
     flags: int = 0
+    subpix_window_px: int | None = None
 
     def __post_init__(self):
         K = np.asarray(self.camera_matrix, dtype=float)
@@ -134,6 +139,8 @@ class CameraModel:
                 fs.write("board_height", int(self.board_size[1]))
             fs.write("square_size_mm", float(self.square_size_mm))
             fs.write("flags", int(self.flags))
+            if self.subpix_window_px is not None:
+                fs.write("subpix_window_px", int(self.subpix_window_px))
             fs.write("view_names", ";".join(self.view_names))
             fs.write("skipped_views", ";".join(self.skipped_views))
             fs.release()
@@ -202,6 +209,7 @@ class CameraModel:
                 board_size=(int(bw), int(bh)) if np.isfinite(bw) and np.isfinite(bh) else None,
                 square_size_mm=float(sq),
                 flags=int(num("flags", 0)),
+                subpix_window_px=(int(num("subpix_window_px")) if np.isfinite(num("subpix_window_px")) else None),
             )
         finally:
             fs.release()

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -396,9 +396,11 @@ def calibrate_camera(images: Sequence[str | os.PathLike | np.ndarray], board_siz
         logger.warning("%d of %d views skipped (%dx%d board not found): %s", len(skipped), total, cols, rows,
                        ", ".join(skipped))
     assert shape0 is not None
-    return calibrate_from_corners(corners, shape0, (cols, rows), square_size_mm,
-                                  fix_aspect_ratio=fix_aspect_ratio, zero_tangent_dist=zero_tangent_dist,
-                                  n_radial=n_radial, view_names=names, skipped_views=skipped)
+    res = calibrate_from_corners(corners, shape0, (cols, rows), square_size_mm,
+                                 fix_aspect_ratio=fix_aspect_ratio, zero_tangent_dist=zero_tangent_dist,
+                                 n_radial=n_radial, view_names=names, skipped_views=skipped)
+    # camera.yaml records every setting the result depends on: the corner refinement's window too
+    return replace(res, camera=replace(res.camera, subpix_window_px=int(subpix_window_px)))
 
 
 # -- helpers ---------------------------------------------------------------------

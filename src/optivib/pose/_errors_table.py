@@ -110,9 +110,10 @@ def pose_errors(traj: Trajectory, reference: Trajectory, *, window=None) -> Erro
                       t_span_s=(float(t[0]), float(t[-1])))
 
 
-def errors_markdown(tables: Sequence[ErrorTable]) -> str:
+def errors_markdown(tables: Sequence[ErrorTable], heading_level: int = 2) -> str:
     """Side-by-side tables like the paper's: mean absolute errors (Table IV), maximum absolute
-    errors (Table V) and RMS errors, one column per trajectory."""
+    errors (Table V) and RMS errors, one column per trajectory, under headings of ``heading_level``
+    (3 inside a document's level-2 section)."""
     if not tables:
         return ""
     head = "| DOF | " + " | ".join(t.name for t in tables) + " |"
@@ -120,7 +121,7 @@ def errors_markdown(tables: Sequence[ErrorTable]) -> str:
     out = []
     for title, stat in (("Mean absolute errors", "mean_abs"), ("Maximum absolute errors", "max_abs"),
                         ("RMS errors", "rms")):
-        out += [f"## {title} (against {tables[0].reference})", "", head, sep]
+        out += [f"{'#' * int(heading_level)} {title} (against {tables[0].reference})", "", head, sep]
         for k, c in enumerate(ERROR_COLUMNS):
             out.append(f"| {c} | " + " | ".join(f"{getattr(t, stat)[k]:.4f}" for t in tables) + " |")
         out.append("")

@@ -147,10 +147,17 @@ def plot_difference(comparison, path: str | os.PathLike | None = None, *, ylabel
     ax, axh = fig.subplots(1, 2, sharey=True, gridspec_kw={"width_ratios": [4, 1]})
     if c.sigma_vision is not None and np.any(np.isfinite(c.sigma_vision)):
         band = n_sigma * c.sigma_vision
+        # the band holds the vision's sigma only: the reference's own error is in the difference too, so
+        # a small fraction inside says the reference is the noisier side, not that sigma fails
         within = "" if c.fraction_within_2sigma is None or n_sigma != 2.0 else \
-            f" ({100 * c.fraction_within_2sigma:.1f} % inside)"
+            f" ({100 * c.fraction_within_2sigma:.1f} % of the difference inside; the reference's error is not in it)"
         ax.fill_between(c.t_s, -band, band, color=_VISION, alpha=0.15, linewidth=0,
                         label=f"\u00b1{n_sigma:g} \u03c3 vision{within}")
+        spread = float(np.nanmax(np.abs(c.residual))) if np.any(np.isfinite(c.residual)) else 0.0
+        half = float(np.nanmax(band))
+        if 0 < half < 0.02 * spread:  # thinner than a line at this scale: say how wide it is
+            ax.text(0.01, 0.02, f"\u00b1{n_sigma:g} \u03c3 band up to {half:.2g} {unit}: too narrow to see here",
+                    transform=ax.transAxes, fontsize=8, color=_VISION)
     ax.plot(c.t_s, c.residual, color="#333333", linewidth=0.7, label="vision \u2212 reference")
     ax.axhline(c.mean, color=_REFERENCE, linewidth=1.0, linestyle="--", label=f"mean {c.mean:.3g} {unit}")
     ax.axhline(0.0, color="#999999", linewidth=0.6)

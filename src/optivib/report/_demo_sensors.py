@@ -292,7 +292,7 @@ def pose_markdown(scene, res) -> list[str]:
         "",
         "Errors against the truth where both sources were available:",
         "",
-        errors_markdown([res.errors_both[k] for k in ("slam", "marker", "fused")]),
+        errors_markdown([res.errors_both[k] for k in ("slam", "marker", "fused")], heading_level=3),
         "",
         "`pose_trajectories.png` (Fig. 5), `pose_dof.png` (Figs. 6-8).",
         "",

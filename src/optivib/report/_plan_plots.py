@@ -19,9 +19,12 @@ def plot_plan(plans, curves, path=None, title: str = ""):
 
     fig, fmt = new_figure((10.0, 4.2), path)
     axes = fig.subplots(1, 2, sharex=True)
-    for dia, (dist, single, avg) in sorted(curves.items()):
-        axes[0].plot(dist, avg, label=f"\u2300 {dia:g} mm")
-        axes[1].plot(dist, single, label=f"\u2300 {dia:g} mm")
+    for dias, (dist, single, avg) in _distinct(curves):
+        label = "\u2300 " + ", ".join(f"{d:g}" for d in dias) + " mm"
+        if len(dias) > 1:
+            label += " (the same: turbulence-limited)"
+        axes[0].plot(dist, avg, label=label)
+        axes[1].plot(dist, single, label=label)
     for p in plans:
         axes[0].plot([p.distance_m], [p.averaged_mm], "ko")
         axes[1].plot([p.distance_m], [p.single_mm], "ko")
@@ -38,6 +41,24 @@ def plot_plan(plans, curves, path=None, title: str = ""):
     if path is not None:
         save_figure(fig, path, fmt)
     return fig
+
+
+def _distinct(curves: dict, rtol: float = 0.01) -> list:
+    """``[(diameters, curve)]`` with the diameters whose curves agree within ``rtol`` everywhere drawn as
+    one line (when turbulence dominates, every target size gives the same precision: six lines on top of
+    each other would hide that)."""
+    groups: list = []
+    for dia, c in sorted(curves.items()):
+        for g in groups:
+            ref = g[1][1]
+            both = np.isfinite(ref) & np.isfinite(c[1])
+            if (np.array_equal(np.isfinite(ref), np.isfinite(c[1]))
+                    and np.all(np.abs(c[1][both] - ref[both]) <= rtol * np.abs(ref[both]))):
+                g[0].append(dia)
+                break
+        else:
+            groups.append(([dia], c))
+    return groups
 
 
 def precision_curves(diameters_mm, distances_m, arcsec_per_px: float, **model) -> dict:
