@@ -53,14 +53,14 @@ def test_the_report_loads_in_a_browser_without_errors_and_shows_its_figures(run_
     url = (run_dir / "report.html").as_uri()
     png = tmp_path / "report.png"
     proc = run_chromium(url, tmp_path, "--window-size=1200,2000", "--hide-scrollbars", f"--screenshot={png}",
-                        budget_ms=2000)
+                        "--dump-dom", budget_ms=2000)
     assert console_messages(proc.stderr, "file://") == []
+    dom = proc.stdout
+    assert dom.count("<img") == 5 and "<h2>Targets</h2>" in dom
     img = cv2.imread(str(png))
     assert img is not None and img.shape == (2000, 1200, 3)
     # the figures are drawn: the displacement trace in matplotlib's first colour (BGR), over many pixels
     assert np.all(np.abs(img.astype(int) - (180, 119, 31)) < 40, axis=2).sum() > 2000
-    dom = run_chromium(url, tmp_path, "--dump-dom", budget_ms=2000).stdout
-    assert dom.count("<img") == 5 and "<h2>Targets</h2>" in dom
 
 
 @pytest.mark.parametrize("case, needle", [("missing", "no such run folder"), ("empty", "no run.json")])

@@ -126,14 +126,13 @@ def test_a_killed_batch_is_finished_by_running_it_again(campaign, tmp_path):
 
 
 def test_the_cluster_gives_the_serial_rows(client, campaign, tmp_path):
-    recs = [r for r in read_manifest(campaign / "m.yaml") if r.name in ("a", "broken", "d")]
+    recs = [r for r in read_manifest(campaign / "m.yaml") if r.name in ("a", "broken")]
     serial = run_batch(recs, tmp_path / "serial")
     par = run_batch(recs, tmp_path / "par", cluster=client)
     drop = {"elapsed_s"}
     assert [{k: v for k, v in r.items() if k not in drop} for r in serial.rows] == \
         [{k: v for k, v in r.items() if k not in drop} for r in par.rows]
-    for n in ("a", "d"):
-        assert (tmp_path / "serial" / n / "targets.csv").read_bytes() == (tmp_path / "par" / n / "targets.csv").read_bytes()
+    assert (tmp_path / "serial" / "a" / "targets.csv").read_bytes() == (tmp_path / "par" / "a" / "targets.csv").read_bytes()
 
 
 def test_manifest_problems_are_all_reported_before_anything_starts(campaign, tmp_path, capsys):

@@ -26,7 +26,7 @@ N = 700
 
 def _scene(n=N):
     # several pixels of motion: every sub-pixel phase, the fast path and the full path both taken
-    return Scene((176, 256), (CheckerboardTarget((128.4, 100.3), square_px=20.0,
+    return Scene((144, 192), (CheckerboardTarget((96.4, 84.3), square_px=16.0,
                                                  trajectory=sinusoid((4.6, 2.4), (2.5, 4.1))),),
                  n_frames=n, fps_hz=50.0, noise_sigma=2.0, blur_sigma_px=0.8, seed=5)
 

@@ -9,20 +9,31 @@ from optivib.scaleout import _cluster
 from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_npy
 
 
-def test_track_on_a_local_cluster_prints_its_dashboard_and_writes_the_serial_files(tmp_path, capsys):
+def test_track_on_a_scheduler_prints_its_dashboard_and_writes_the_serial_files(client, tmp_path, capsys):
+    """``--scheduler``: the session's LocalCluster (``--workers N`` starts one the same way, open_cluster)."""
     sc = Scene((120, 140), (CheckerboardTarget((70.4, 60.3), square_px=14.0,
                                                trajectory=sinusoid((2.3, 1.5), (4.1, 2.7))),),
-               n_frames=460, fps_hz=50.0, noise_sigma=2.0, blur_sigma_px=0.8, seed=3)
+               n_frames=440, fps_hz=50.0, noise_sigma=2.0, blur_sigma_px=0.8, seed=3)
     stack = write_npy(sc, tmp_path / "clip.npy")
     args = ["track", str(stack), "--board", "3x3", "--fps", "50"]
     assert main([*args, "-o", str(tmp_path / "serial")]) == 0
     capsys.readouterr()
-    assert main([*args, "--workers", "2", "-o", str(tmp_path / "par")]) == 0
+    assert main([*args, "--scheduler", client.scheduler.address, "-o", str(tmp_path / "par")]) == 0
     out, err = capsys.readouterr()
     assert "Dask dashboard: http://127.0.0.1:" in err
-    assert "tracked in 2 chunks on 2 workers" in out  # (460 - 30) frames: two chunks of 200 or more
+    assert "tracked in 2 chunks on 2 workers" in out  # (440 - 30) frames: two chunks of 200 or more
     for f in ("points.csv", "targets.csv"):
         assert (tmp_path / "serial" / f).read_bytes() == (tmp_path / "par" / f).read_bytes()
+
+
+def test_workers_starts_a_local_cluster_on_127_0_0_1(capsys):
+    from optivib.scaleout import open_cluster
+
+    links = []
+    with open_cluster(workers=1, on_dashboard=links.append) as c:
+        assert c.scheduler.address.startswith("tcp://127.0.0.1:") and len(c.nthreads()) == 1
+        assert all(a.startswith("tcp://127.0.0.1:") for a in c.nthreads())
+    assert links and links[0].startswith("http://127.0.0.1:")
 
 
 def test_an_unreachable_scheduler_is_one_line_and_nothing_is_written(tmp_path, capsys, monkeypatch):

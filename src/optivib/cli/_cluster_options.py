@@ -13,7 +13,7 @@ def cluster_options(f):
     """Add ``--workers`` and ``--scheduler`` to a click command (keyword arguments ``workers``, ``scheduler``)."""
     f = click.option("--scheduler", metavar="ADDRESS", default=None,
                      help="Run on an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (started by dask-jobqueue "
-                          "on SLURM, dask-kubernetes, or `dask scheduler`).")(f)
+                          "on SLURM, dask-kubernetes, or `dask scheduler`); its dashboard link is printed.")(f)
     f = click.option("--workers", type=click.IntRange(min=1), default=None, metavar="N",
                      help="Run on a local Dask cluster of N worker processes (127.0.0.1 only); its dashboard "
                           "link is printed.")(f)

@@ -30,8 +30,8 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None, *,
     (one thread each, listening on 127.0.0.1 only), or of the scheduler at ``scheduler`` (waiting
     ``timeout_s``, default :data:`CONNECT_TIMEOUT_S`, for it to answer).
 
-    ``on_dashboard(link)`` is called with the dashboard's address of a cluster started here.  The
-    cluster started here is closed on exit; an existing scheduler is left running.
+    ``on_dashboard(link)`` is called with the address of the cluster's dashboard.  A cluster started
+    here is closed on exit; an existing scheduler is left running.
 
     Raises
     ------
@@ -51,6 +51,9 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None, *,
             raise OptivibError(f"--scheduler {scheduler}: no Dask scheduler answered within {timeout_s:g} s "
                                f"({reason})") from None
         try:
+            link = client.dashboard_link
+            if on_dashboard is not None and link:
+                on_dashboard(link)
             yield client
         finally:
             client.close()

@@ -223,3 +223,40 @@ def iterate(I, C, h, w, ox, oy, x0, y0, fx0, fy0, ix, iy, fw, fh, p, a, b, J1, A
                     _evaluate(k, I, C, sx, sy, h, w, M, lo, a[k], b[k], J1, ns, si, sj, nt, ti, tj, wx, wy, tmp,
                               V, G, g, rr, sums)
                 break
+
+
+@njit(cache=True)
+def sample_batch(C, kx, ky, lo, wx, dwx, wy, dwy, h, w, V, Vx, Vy):
+    """The spline and its derivatives over the windows whose support starts at ``(kx - lo, ky - lo)``, with
+    the separable weights ``wx, dwx, wy, dwy`` (n, taps) of each: ``V, Vx, Vy`` (n, h, w), written in
+    place.  One fixed order of summation, one thread: a window's values are the same bits whichever
+    windows are sampled with it (:func:`optivib.track._spline.sample_windows`, ``batch_invariant``)."""
+    taps = wx.shape[1]
+    rows = h + taps - 1
+    ax = np.empty((rows, w))
+    axd = np.empty((rows, w))
+    for k in range(kx.size):
+        r0 = ky[k] - lo
+        c0 = kx[k] - lo
+        for r in range(rows):
+            for j in range(w):
+                s = 0.0
+                sd = 0.0
+                for m in range(taps):
+                    c = C[r0 + r, c0 + j + m]
+                    s += wx[k, m] * c
+                    sd += dwx[k, m] * c
+                ax[r, j] = s
+                axd[r, j] = sd
+        for i in range(h):
+            for j in range(w):
+                v = 0.0
+                vx = 0.0
+                vy = 0.0
+                for m in range(taps):
+                    v += wy[k, m] * ax[i + m, j]
+                    vx += wy[k, m] * axd[i + m, j]
+                    vy += dwy[k, m] * ax[i + m, j]
+                V[k, i, j] = v
+                Vx[k, i, j] = vx
+                Vy[k, i, j] = vy

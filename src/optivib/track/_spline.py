@@ -143,11 +143,6 @@ def _sample_one(C, kx, ky, wx, dwx, wy, dwy, shape, derivatives):
     return V, Vx, Vy
 
 
-def _einsum_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` over stacks of matrices, summed in a fixed order (no BLAS)."""
-    return np.einsum("...ij,...jk->...ik", a, b, optimize=False)
-
-
 def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[int, int],
                    derivatives: bool = True, batch_invariant: bool = False):
     """Sample the spline at ``(x0[n] + j, y0[n] + i)`` for ``i < shape[0]``, ``j < shape[1]``.
@@ -166,9 +161,9 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
         Also return ``dT/dx`` and ``dT/dy``.
     batch_invariant : bool
         A window's values are the same bits whichever windows are sampled with it and however many
-        threads the BLAS library runs: the sums run in one fixed order (:func:`numpy.einsum`, not
-        the matrix products, which take another order for a single window and split the work among
-        threads), at some cost in speed.  What a cache of the template's Jacobians needs, so that its
+        threads the BLAS library runs: the sums run in one fixed order (a compiled loop,
+        :func:`optivib.track._gn.sample_batch`, not the matrix products, which take another order
+        for a single window and split the work among threads).  What a cache of the template's Jacobians needs, so that its
         entries do not depend on when, with what, or on which machine's thread settings they were computed.
 
     Returns
@@ -191,17 +186,23 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
     n = x0.size
     if n == 1 and not batch_invariant:
         return _sample_one(C, int(kx[0]), int(ky[0]), wx[0], dwx[0], wy[0], dwy[0], shape, derivatives)
+    if batch_invariant:
+        from ._gn import sample_batch
+
+        V, Vx, Vy = (np.empty((n, h, w), C.dtype) for _ in range(3))
+        sample_batch(C, kx, ky, SUPPORT_LO, wx.astype(np.float64), dwx.astype(np.float64), wy.astype(np.float64),
+                     dwy.astype(np.float64), h, w, V, Vx, Vy)
+        return (V, Vx, Vy) if derivatives else V
     ext = ORDER  # extra rows / columns of support
     block = blocks(C, (h + ext, w + ext))[ky - SUPPORT_LO, kx - SUPPORT_LO]  # (n, h+ext, w+ext)
     # the separable filter passes as products with banded matrices, batched over the windows
-    mm = _einsum_matmul if batch_invariant else np.matmul
     bx = _banded(wx, w)
-    ax = mm(block, bx)                           # (n, h+ext, w)
+    ax = block @ bx                              # (n, h+ext, w)
     by = _banded(wy, h).transpose(0, 2, 1)       # (n, h, h+ext)
-    V = mm(by, ax)
+    V = by @ ax
     if derivatives:
-        Vx = mm(by, mm(block, _banded(dwx, w)))
-        Vy = mm(_banded(dwy, h).transpose(0, 2, 1), ax)
+        Vx = by @ (block @ _banded(dwx, w))
+        Vy = _banded(dwy, h).transpose(0, 2, 1) @ ax
     if derivatives:
         return V, Vx, Vy
     return V
