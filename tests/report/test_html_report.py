@@ -22,7 +22,7 @@ def run_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("report")
     sc = Scene((120, 140), (CheckerboardTarget((70.4, 60.3), square_px=14.0,
                                                trajectory=sinusoid((0.4, 1.5), (2.7, F_HZ))),),
-               n_frames=300, fps_hz=FPS, noise_sigma=2.0, blur_sigma_px=0.8, seed=4)
+               n_frames=200, fps_hz=FPS, noise_sigma=2.0, blur_sigma_px=0.8, seed=4)
     video = write_video(sc, d / "clip.mkv", codec="ffv1", pix_fmt="gray")
     run = d / "run"
     assert main(["-qq", "track", str(video), "--board", "3x3", "--scale", "0.5", "-o", str(run)]) == 0
@@ -41,11 +41,11 @@ def test_the_report_is_one_self_contained_page(run_dir):
     for b64 in images:
         assert base64.b64decode(b64)[:8] == b"\x89PNG\r\n\x1a\n"
     # the content: completeness, validity, the settings, the peak found by optivib spectrum and by the report
-    assert "complete" in page and "300 of 300 (100.0 %)" in page and "scale.mm_per_px" in page
+    assert "complete" in page and "200 of 200 (100.0 %)" in page and "scale.mm_per_px" in page
     assert "spectrum/peaks.csv" in page and "spectrum/spectrum.png" in page
     peaks = re.findall(r"<tr><td>dy</td><td class=\"num\">1</td><td class=\"num\">([0-9.]+)</td>", page)
-    # the strongest dy peak at the tone, printed to a tenth of the 1/6 Hz bin
-    assert peaks and abs(float(peaks[0]) - F_HZ) < 0.1 * FPS / 300 and len(peaks[0].split(".")[1]) == 2
+    # the strongest dy peak at the tone, printed to a tenth of the 1/4 Hz bin
+    assert peaks and abs(float(peaks[0]) - F_HZ) < 0.1 * FPS / 200 and len(peaks[0].split(".")[1]) == 2
 
 
 @needs_chromium

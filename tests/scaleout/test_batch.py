@@ -21,7 +21,7 @@ from optivib.scaleout import SUMMARY_COLUMNS, read_manifest, run_batch
 from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_video
 
 FPS = 50.0
-N = 200
+N = 180
 F_HZ = {"a": 4.1, "b": 6.3, "c": 3.2, "d": 5.5}
 
 

@@ -91,10 +91,11 @@ def test_a_chunk_that_starts_while_the_marker_is_hidden_is_tracked_again(client,
     lost (the re-acquisition schedule counts the attempts): its state differs from the serial run's, and
     the chunk is tracked again from the previous chunk's end - the serial run's results all the same."""
     path = tmp_path / "hidden.mp4"
-    start, stop = 3, N - 40  # (and a frame range: the warm-up from frame 3, the last chunk ends at stop)
-    cut = plan_chunks(start + 30, stop, np.arange(0, N, 25), 8, 6).start[1]  # where the chunks will be cut
-    write_indexed_h264(_scene(), path, hidden=range(cut - 40, cut + 15))
-    np.testing.assert_array_equal(frame_index(path).key_frames, np.arange(0, N, 25))
+    n = 500
+    start, stop = 3, n - 40  # (and a frame range: the warm-up from frame 3, the last chunk ends at stop)
+    cut = plan_chunks(start + 30, stop, np.arange(0, n, 25), 8, 6).start[1]  # where the chunks will be cut
+    write_indexed_h264(_scene(n), path, hidden=range(cut - 40, cut + 15))
+    np.testing.assert_array_equal(frame_index(path).key_frames, np.arange(0, n, 25))
     cfg = CFG.updated({"input": {"start": start, "stop": stop}})
     a = measure_video(str(path), tmp_path / "serial", cfg)
     b = measure_video(str(path), tmp_path / "par", cfg, cluster=client)
