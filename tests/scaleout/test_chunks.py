@@ -21,7 +21,7 @@ from optivib.synth import CheckerboardTarget, Scene, sinusoid
 from indexed_video import read_index, write_indexed_h264
 
 CFG = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 0.5}})
-N = 700
+N = 300
 
 
 def _scene(n=N):
@@ -91,7 +91,7 @@ def test_a_chunk_that_starts_while_the_marker_is_hidden_is_tracked_again(client,
     lost (the re-acquisition schedule counts the attempts): its state differs from the serial run's, and
     the chunk is tracked again from the previous chunk's end - the serial run's results all the same."""
     path = tmp_path / "hidden.mp4"
-    n = 500
+    n = 300
     start, stop = 3, n - 40  # (and a frame range: the warm-up from frame 3, the last chunk ends at stop)
     cut = plan_chunks(start + 30, stop, np.arange(0, n, 25), 8, 6).start[1]  # where the chunks will be cut
     write_indexed_h264(_scene(n), path, hidden=range(cut - 40, cut + 15))

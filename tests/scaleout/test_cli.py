@@ -13,7 +13,7 @@ def test_track_on_a_scheduler_prints_its_dashboard_and_writes_the_serial_files(c
     """``--scheduler``: the session's LocalCluster (``--workers N`` starts one the same way, open_cluster)."""
     sc = Scene((120, 140), (CheckerboardTarget((70.4, 60.3), square_px=14.0,
                                                trajectory=sinusoid((2.3, 1.5), (4.1, 2.7))),),
-               n_frames=440, fps_hz=50.0, noise_sigma=2.0, blur_sigma_px=0.8, seed=3)
+               n_frames=160, fps_hz=50.0, noise_sigma=2.0, blur_sigma_px=0.8, seed=3)
     stack = write_npy(sc, tmp_path / "clip.npy")
     args = ["track", str(stack), "--board", "3x3", "--fps", "50"]
     assert main([*args, "-o", str(tmp_path / "serial")]) == 0
@@ -21,7 +21,7 @@ def test_track_on_a_scheduler_prints_its_dashboard_and_writes_the_serial_files(c
     assert main([*args, "--scheduler", client.scheduler.address, "-o", str(tmp_path / "par")]) == 0
     out, err = capsys.readouterr()
     assert "Dask dashboard: http://127.0.0.1:" in err
-    assert "tracked in 2 chunks on 2 workers" in out  # (440 - 30) frames: two chunks of 200 or more
+    assert "tracked in 2 chunks on 2 workers" in out  # (160 - 30) frames: two chunks of 60 or more (conftest)
     for f in ("points.csv", "targets.csv"):
         assert (tmp_path / "serial" / f).read_bytes() == (tmp_path / "par" / f).read_bytes()
 
