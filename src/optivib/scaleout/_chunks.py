@@ -38,6 +38,7 @@ from .._errors import OptivibError
 from ..track import FrameTracker
 from ..track._frames import truncation
 from ..track._pipeline import finish_trackers, start_trackers
+from ._cluster import n_workers
 
 __all__ = ["ChunkPlan", "plan_chunks", "track_on_cluster"]
 
@@ -182,8 +183,6 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
     plan = None
     if why is None and end is not None:
         key_frames = index.key_frames if index is not None else np.arange(end, dtype=np.int64)
-        from ._cluster import n_workers
-
         plan = plan_chunks(first, end, key_frames, tracker.run_in_frames, CHUNKS_PER_WORKER * n_workers(client),
                            last_stop=video.stop)
         if len(plan) < 2:
@@ -221,17 +220,11 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
         if res.truncated:  # the serial run stops where the decoder failed: so does the merge
             truncated, msg = True, res.message
             break
-    record = {"mode": "chunks", "workers": _worker_count(client), "chunks": [[c.start, c.stop] for c in results],
+    record = {"mode": "chunks", "workers": n_workers(client), "chunks": [[c.start, c.stop] for c in results],
               "run_in_frames": int(tracker.run_in_frames), "repaired": repaired,
               "scheduler": client.scheduler.address}
     return finish_trackers([tracker], truncated, msg, correct_locking=correct_locking)[0], record, skipped, \
         truncated, msg
-
-
-def _worker_count(client) -> int:
-    from ._cluster import n_workers
-
-    return n_workers(client)
 
 
 def _run_chunks(client, tracker: FrameTracker, plan: ChunkPlan, source, video_options, index, image_shape,
