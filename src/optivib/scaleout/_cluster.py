@@ -43,6 +43,7 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None, *,
         raise OptivibError("give either --workers N or --scheduler ADDRESS")
     dist = _distributed()
     timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else float(timeout_s)
+    cluster = None
     if scheduler is not None:
         try:
             client = dist.Client(scheduler, timeout=f"{timeout_s}s", set_as_default=False)
@@ -50,35 +51,31 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None, *,
             reason = " ".join(str(exc).split())[:200] or type(exc).__name__
             raise OptivibError(f"--scheduler {scheduler}: no Dask scheduler answered within {timeout_s:g} s "
                                f"({reason})") from None
-        try:
-            link = client.dashboard_link
-            if on_dashboard is not None and link:
-                on_dashboard(link)
-            yield client
-        finally:
-            client.close()
-        return
-    if int(workers) < 1:
-        raise OptivibError(f"--workers: expected at least 1 worker, got {workers}")
-    import dask
+    else:
+        if int(workers) < 1:
+            raise OptivibError(f"--workers: expected at least 1 worker, got {workers}")
+        import dask
 
-    # Dask's nannies set MALLOC_TRIM_THRESHOLD_ in their workers, which turns off glibc's adaptive mmap
-    # threshold: every frame buffer (2 MB at 1080p) is then a fresh mmap, zeroed page by page, and a
-    # worker tracks ~20 % fewer frames per second.  Unset here (Dask's documented way: None)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-        cluster = dist.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-    try:
-        client = dist.Client(cluster, set_as_default=False)
+        # Dask's nannies set MALLOC_TRIM_THRESHOLD_ in their workers, which turns off glibc's adaptive mmap
+        # threshold: every frame buffer (2 MB at 1080p) is then a fresh mmap, zeroed page by page, and a
+        # worker tracks ~20 % fewer frames per second.  Unset here (Dask's documented way: None)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            cluster = dist.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
         try:
-            link = client.dashboard_link
-            if on_dashboard is not None and link:
-                on_dashboard(link)
-            yield client
-        finally:
-            client.close()
+            client = dist.Client(cluster, set_as_default=False)
+        except BaseException:
+            cluster.close()
+            raise
+    try:
+        link = client.dashboard_link
+        if on_dashboard is not None and link:
+            on_dashboard(link)
+        yield client
     finally:
-        cluster.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def n_workers(client) -> int:
