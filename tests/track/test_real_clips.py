@@ -34,6 +34,9 @@ def test_guitar_strings_from_automatic_features(tmp_path, capsys):
     out = tmp_path / "guitar"
     assert main(["-q", "track", str(GUITAR), "--target", "features", "--fps", "600", "--max-points", "60",
                  "-o", str(out)]) == 0, capsys.readouterr().err
+    # the strings move by a fraction of a pixel, yet most samples sit on updated templates: said (issue 16)
+    err = capsys.readouterr().err
+    assert "registered against updated templates" in err and "--residual-gate 0" in err, err
     tops = []
     for g in _groups(out / "targets.csv"):
         s = load_series(out / "targets.csv", column="dy_px", target=g)

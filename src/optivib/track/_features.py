@@ -58,6 +58,9 @@ _MIXED_RESIDUAL_RATIO = 1.25  # a moving window's residual above this multiple o
 _EDGE_PX = 2  # LK / fine search margin kept from the image border at acquisition
 _TEMPLATE_RESIDUAL_RATIO = 1.25  # warm-up frame averaged into the template: residual within this of the first's
 _CHAIN_FRAMES = 6  # a point located this many frames ago is followed from there (coarse LK, reference update)
+# a record whose points move less than this (median over the points of their largest excursion) looks still:
+# reference updates in most of its frames are then worth a warning
+_STILL_SPAN_PX = 2.0
 # a frame whose mean absolute difference to the previous one is below this (8-bit grey levels) repeats its
 # picture (frame-rate conversion, duplicated frames); two frames with independent noise sigma differ by
 # 1.13 sigma on average, so this is noise below ~0.45 grey levels, i.e. nothing new
@@ -909,6 +912,23 @@ class FeatureTracker(FrameTracker):
                                "source needs --roi or --no-group")
         self.frames, self.times, self.Ps, self.COVs, self.Rs, self.RES, self.REF = [], [], [], [], [], [], []
 
+    def _warn_updates_on_still_record(self, settings: dict, P: np.ndarray, R: np.ndarray) -> None:
+        """Most samples on updated templates while the points barely moved: the updates (each carrying its
+        error forward) are then likely noise-driven, and ``--residual-gate 0`` would track drift-free."""
+        dff = [v for v in settings["drift_free_fraction"] if v is not None]
+        if not dff or self.residual_gate <= 0 or np.median(dff) >= 0.5:
+            return
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # points never valid
+            ok = np.where((R == Reason.OK)[..., None], P, np.nan)
+            span_px = float(np.nanmedian(np.nanmax(np.nanmax(ok, axis=0) - np.nanmin(ok, axis=0), axis=1)))
+        if span_px < _STILL_SPAN_PX:
+            logger.warning("%s: most samples were registered against updated templates (median drift-free fraction "
+                           "%.2f, median %d reference updates per point) although the points moved by only %.2g px: "
+                           "every update carries its error forward; on a texture that does not change, "
+                           "--residual-gate 0 tracks drift-free", self.source_name, float(np.median(dff)),
+                           int(np.median(settings["reference_updates"])), span_px)
+
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         tr, ref, count, group = self.tr, self.ref, self.count, self.group
         rois, points_xy, names = self.rois, self.points_xy, self.names
@@ -927,6 +947,7 @@ class FeatureTracker(FrameTracker):
                         repeated_frames=int(tr.n_repeats),
                         drift_free_fraction=_drift_free_fraction(R, np.array(self.REF)),
                         elapsed_s=time.perf_counter() - self.t_start)
+        self._warn_updates_on_still_record(settings, P, R)
         if tr.n_repeats > 0.1 * len(self.frames):
             logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
                            "distinct pictures per second; a repeated frame is not a new measurement, and its "
