@@ -321,8 +321,8 @@ class _ContainerBackend(_Backend):
         try:
             for avf in decoded:
                 if seek is not None:
-                    pts = avf.pts if avf.pts is not None else avf.best_effort_timestamp
-                    if isinstance(avf, _Skipped) or pts is None:
+                    pts = None if isinstance(avf, _Skipped) else _frame_pts(avf)
+                    if pts is None:
                         raise OptivibError(f"{self.path}: a frame after frame {n_seen - 1} has no time stamp or "
                                            f"cannot be decoded; the file is not frame-accurately seekable")
                     if pts < seek.pts[key]:
@@ -341,7 +341,7 @@ class _ContainerBackend(_Backend):
                         logger.warning("%s: frame %d could not be decoded (%s); skipped", self.path, index,
                                        _av_reason(avf.exc))
                     continue
-                pts = avf.pts if avf.pts is not None else avf.best_effort_timestamp
+                pts = _frame_pts(avf)
                 if index == 0:
                     pts0 = pts
                 t = None
@@ -392,6 +392,11 @@ class _ContainerBackend(_Backend):
             if not reached_stop and missing_s > max(3 * dt_s, 0.05 * self.duration_s):
                 note_truncated(f"{self.path}: container duration is {self.duration_s:.3f} s but decoding "
                                f"ended at {t_prev:.3f} s after {n_seen} frames; {kept} frames kept")
+
+
+def _frame_pts(avf):
+    """A decoded frame's presentation time stamp (the decoder's best guess where the packet had none)."""
+    return avf.pts if avf.pts is not None else avf.best_effort_timestamp
 
 
 class _Skipped:
