@@ -12,7 +12,6 @@ commands and the demo wrote there), with the tables of ``peaks.csv`` and ``dampi
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import io
 import json
@@ -88,25 +87,14 @@ def _read_run(run_dir: Path) -> dict:
 
 def _read_targets(path: Path) -> dict:
     """``{target: {column: array}}`` of a targets.csv (strings kept for ``reason``)."""
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise OptivibError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    if not rows or not {"t_s", "target", "dx_px", "dy_px", "sigma_px", "valid", "reason"} <= set(rows[0]):
-        raise OptivibError(f"{path}: not a targets.csv of optivib track (expected t_s, target, dx_px, dy_px, "
-                           f"sigma_px, valid, reason)")
-    out: dict = {}
-    for r in rows:
-        out.setdefault(r["target"], []).append(r)
+    from ..io._csvfile import read_csv_columns
 
-    def col(rs, c):
-        if c == "reason":
-            return np.array([r[c] for r in rs])
-        return np.array([float(r[c]) if r.get(c) not in (None, "") else np.nan for r in rs])
-
-    cols = [c for c in rows[0] if c != "target"]
-    return {name: {c: col(rs, c) for c in cols} for name, rs in out.items()}
+    table = read_csv_columns(path, what="targets")
+    need = ("t_s", "target", "dx_px", "dy_px", "sigma_px", "valid", "reason")
+    if not len(table) or not set(need) <= set(table.header):
+        raise OptivibError(f"{path}: not a targets.csv of optivib track (expected {', '.join(need)})")
+    cols = {c: (np.asarray(table.text(c)) if c == "reason" else table.floats(c)) for c in table.header if c != "target"}
+    return {name: {c: v[rows] for c, v in cols.items()} for name, rows in table.groups("target").items()}
 
 
 # -- sections -----------------------------------------------------------------------------------------------------
@@ -252,6 +240,8 @@ def _target_figures(name: str, c: dict, run: dict) -> str:
 
 def _other_results(run_dir: Path, out: Path) -> str:
     """Figures and result tables other commands (and the demo) wrote into the folder or a subfolder."""
+    from ..io._csvfile import read_csv_rows
+
     pngs = sorted(p for p in [*run_dir.glob("*.png"), *run_dir.glob("*/*.png")] if p.is_file())
     tables = sorted(p for p in [*run_dir.glob("peaks.csv"), *run_dir.glob("*/peaks.csv"),
                                 *run_dir.glob("damping.csv"), *run_dir.glob("*/damping.csv")] if p.is_file())
@@ -259,11 +249,9 @@ def _other_results(run_dir: Path, out: Path) -> str:
         return ""
     parts = ["<h2>Further results in the folder</h2>"]
     for p in tables:
-        with open(p, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-        if rows:
-            parts.append(f"<h3>{_e(p.relative_to(run_dir))}</h3>" +
-                         _table(rows[0], [[_e(x) for x in r] for r in rows[1:51]], numeric=range(len(rows[0]))))
+        header, rows = read_csv_rows(p)
+        parts.append(f"<h3>{_e(p.relative_to(run_dir))}</h3>" +
+                     _table(header, [[_e(x) for x in r] for _, r in rows[:50]], numeric=range(len(header))))
     for p in pngs:
         src = "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii")
         parts.append(_figure(src, str(p.relative_to(run_dir))))
