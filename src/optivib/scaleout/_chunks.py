@@ -37,7 +37,7 @@ import numpy as np
 from .._errors import OptivibError
 from ..track import FrameTracker
 from ..track._frames import truncation
-from ..track._pipeline import finish_trackers, start_trackers
+from ..track._pipeline import checked_frame, finish_trackers, start_trackers
 from ._cluster import n_workers
 
 __all__ = ["ChunkPlan", "plan_chunks", "track_on_cluster"]
@@ -115,9 +115,7 @@ def _track_chunk(k: int, tracker_bytes: bytes, source, video_options: dict, seek
     frames: list[int] = []
     with video:
         for fr in video:
-            if tuple(fr.image.shape) != tuple(image_shape):
-                raise OptivibError(f"{video.path}: frame {fr.index} has shape {fr.image.shape}, "
-                                   f"expected {tuple(image_shape)}")
+            fr = checked_frame(fr, image_shape, video.path)
             if state_start is None and fr.index >= start:
                 state_start = tracker.handover_state()
                 tracker._forget_recorded()

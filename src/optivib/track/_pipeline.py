@@ -20,6 +20,7 @@ the tracker and shared by all its targets and points.
 from __future__ import annotations
 
 import abc
+import functools
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Sequence
 
@@ -29,7 +30,7 @@ from .._errors import OptivibError
 from ._frames import first_frame, first_frames, truncation
 from ._result import Tracks
 
-__all__ = ["FrameTracker", "Started", "finish_trackers", "run_trackers", "start_trackers"]
+__all__ = ["FrameTracker", "Started", "checked_frame", "finish_trackers", "run_trackers", "start_trackers"]
 
 
 class FrameTracker(abc.ABC):
@@ -100,6 +101,22 @@ class FrameTracker(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} cannot be split")
 
 
+def checked_frame(fr, image_shape: tuple, source_name: str):
+    """``fr`` with its image as an array, after checking that its shape is ``image_shape`` (the first frame's).
+
+    Raises
+    ------
+    OptivibError
+        The frame's shape differs, naming the source and the frame.
+    """
+    from ..io import Frame
+
+    im = np.asarray(fr.image)
+    if im.shape != tuple(image_shape):
+        raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {tuple(image_shape)}")
+    return fr if im is fr.image else Frame(index=fr.index, t_s=fr.t_s, image=im)
+
+
 def start_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video") -> "Started":
     """Start ``trackers`` on the first frames of ``video`` (their warm-up); the rest of the pass is the
     :class:`Started`'s ``frames`` (see :func:`run_trackers`)."""
@@ -107,13 +124,7 @@ def start_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_
 
     it, first, img0, total = first_frame(video, source_name)
     n_warm = max(max(int(tr.warmup_frames), 1) for tr in trackers)
-
-    def checked(fr):
-        im = np.asarray(fr.image)
-        if im.shape != img0.shape:
-            raise OptivibError(f"{source_name}: frame {fr.index} has shape {im.shape}, expected {img0.shape}")
-        return fr if im is fr.image else Frame(index=fr.index, t_s=fr.t_s, image=im)
-
+    checked = functools.partial(checked_frame, image_shape=img0.shape, source_name=source_name)
     buf = [checked(Frame(index=int(i), t_s=float(t), image=im)) for i, t, im in first_frames(first, img0, it, n_warm)]
     for tr in trackers:
         k = min(max(int(tr.warmup_frames), 1), len(buf))
@@ -136,9 +147,9 @@ class Started:
     image_shape: tuple
 
     def step(self, trackers: Sequence[FrameTracker], frames: Iterable | None = None,
-             progress: Callable[[int, int | None], None] | None = None) -> int:
-        """Step ``trackers`` through ``frames`` (default: the rest of the pass), each frame checked; the
-        frames done so far, warm-up included (also kept in ``done``)."""
+             progress: Callable[[int, int | None], None] | None = None) -> None:
+        """Step ``trackers`` through ``frames`` (default: the rest of the pass), each frame checked; ``done``
+        counts them (the warm-up included)."""
         for fr in self.frames if frames is None else frames:
             fr = self.checked(fr)
             for tr in trackers:
@@ -146,7 +157,6 @@ class Started:
             self.done += 1
             if progress is not None:
                 progress(self.done, self.total)
-        return self.done
 
 
 def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: str, *,
