@@ -192,8 +192,10 @@ def test_option_errors(capsys, tmp_path, out_dir):
     assert_one_line_error(rc, err, "column 'hz_gon' is in gon but --angle-unit deg was given")
     rc, _, err = run(capsys, table, "-o", out_dir / "a.yaml", "--plot", out_dir / "a.xyz")
     assert_one_line_error(rc, err, "unsupported figure format '.xyz'")
-    rc, _, err = run(capsys, table, "-o", tmp_path / "nowhere" / "a.yaml")
-    assert_one_line_error(rc, err, "does not exist")
+    rc, _, err = run(capsys, table, "-o", tmp_path / "t.csv" / "a.yaml")
+    assert_one_line_error(rc, err, "cannot create output folder", "t.csv is not a folder")
+    rc, _, err = run(capsys, table, "-o", tmp_path / "new" / "a.yaml")  # a missing folder is created
+    assert rc == 0 and (tmp_path / "new" / "a.yaml").is_file(), err
     rc, _, err = run(capsys, tmp_path / "missing.csv", "-o", out_dir / "a.yaml")
     assert_one_line_error(rc, err, "missing.csv: file not found")
     assert listing(out_dir) == []

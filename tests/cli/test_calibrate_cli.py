@@ -61,8 +61,7 @@ def left_dir(tmp_path) -> Path:
 # -- the happy path --------------------------------------------------------------------
 
 def test_calibrate_folder_writes_yaml_plot_and_summary(capsys, left_dir, tmp_path):
-    out_dir = tmp_path / "out"
-    out_dir.mkdir()
+    out_dir = tmp_path / "out" / "cal"  # created, as every command creates its output folder (issue 16)
     rc, out, err = run(capsys, left_dir, *OPENCV_ARGS, "-o", out_dir / "camera.yaml")
     assert rc == 0, err
     assert err == ""  # no warnings, and no progress bar when stderr is not a terminal
@@ -150,7 +149,7 @@ def test_wrong_board_size(capsys, tmp_path):
     assert listing(tmp_path) == []
 
 
-@pytest.mark.parametrize("case", ["parent_is_file", "parent_missing", "output_is_folder"])
+@pytest.mark.parametrize("case", ["parent_is_file", "ancestor_is_file", "output_is_folder"])
 def test_unwritable_output_fails_before_calibrating(capsys, tmp_path, monkeypatch, case):
     def boom(*a, **k):  # the check must come before the expensive work
         raise AssertionError("calibrate_camera called")
@@ -159,7 +158,7 @@ def test_unwritable_output_fails_before_calibrating(capsys, tmp_path, monkeypatc
     (tmp_path / "a_file").write_text("x")
     (tmp_path / "a_folder").mkdir()
     target = {"parent_is_file": tmp_path / "a_file" / "c.yaml",
-              "parent_missing": tmp_path / "no" / "such" / "c.yaml",
+              "ancestor_is_file": tmp_path / "a_file" / "such" / "c.yaml",
               "output_is_folder": tmp_path / "a_folder"}[case]
     before = listing(tmp_path)
     rc, out, err = run(capsys, *LEFT[:3], *OPENCV_ARGS, "-o", target)
@@ -183,11 +182,12 @@ def test_read_only_output_folder(capsys, tmp_path):
 
 
 def test_unwritable_plot_path(capsys, tmp_path):
+    (tmp_path / "x").write_text("")
     rc, out, err = run(capsys, *LEFT[:3], *OPENCV_ARGS, "-o", tmp_path / "c.yaml", "--plot", tmp_path / "x" / "p.png")
-    assert_one_line_error(rc, err, "--plot", "does not exist")
+    assert_one_line_error(rc, err, "--plot", "cannot create output folder")
     rc, out, err = run(capsys, *LEFT[:3], *OPENCV_ARGS, "-o", tmp_path / "c.yaml", "--plot", tmp_path / "p.docx")
     assert_one_line_error(rc, err, "--plot", "unsupported figure format")
-    assert listing(tmp_path) == []
+    assert listing(tmp_path) == ["x"]
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -231,5 +231,8 @@ def test_expand_images_natural_order_and_dedup(tmp_path):
 def test_check_output_file(tmp_path):
     assert check_output_file(tmp_path / "c.yaml") == tmp_path / "c.yaml"
     assert listing(tmp_path) == []  # the write probe is removed
-    with pytest.raises(OptivibError, match=r"^-o .*: output folder .* does not exist$"):
-        check_output_file(tmp_path / "nope" / "c.yaml")
+    assert check_output_file(tmp_path / "new" / "sub" / "c.yaml") == tmp_path / "new" / "sub" / "c.yaml"
+    assert listing(tmp_path) == []  # checked, not created: a command that fails leaves no empty folder
+    (tmp_path / "f").write_text("")
+    with pytest.raises(OptivibError, match=r"^-o .*: cannot create output folder \(.*f is not a folder\)$"):
+        check_output_file(tmp_path / "f" / "c.yaml")

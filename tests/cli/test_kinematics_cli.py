@@ -143,7 +143,7 @@ def test_crane_preset_and_yaml_model_with_prismatic_joint(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["missing columns", "non-numeric", "empty file", "header only",
-                                  "unknown model", "bad joint option", "unknown joint", "no output folder",
+                                  "unknown model", "bad joint option", "unknown joint", "output folder blocked",
                                   "bad model file", "length column for an angle"])
 def test_errors_exit_1_one_line_no_output(case, encoders, tmp_path, capsys):
     path, _, q = encoders
@@ -176,10 +176,11 @@ def test_errors_exit_1_one_line_no_output(case, encoders, tmp_path, capsys):
     elif case == "unknown joint":
         args += ["--joint", "phi9=x"]
         expect = ["the model has no joint 'phi9'; joints: phi0, phi1, phi2, phi3"]
-    elif case == "no output folder":
-        out = tmp_path / "nope" / "tcp.csv"
+    elif case == "output folder blocked":
+        (tmp_path / "a_file").write_text("")
+        out = tmp_path / "a_file" / "sub" / "tcp.csv"
         args[-1] = str(out)
-        expect = ["output folder", "does not exist"]
+        expect = [f"-o {out}: ", "cannot create output folder", "a_file is not a folder"]
     elif case == "bad model file":
         yml = tmp_path / "bad.yaml"
         yml.write_text("name: x\nconvention: standard\nunits: {length: mm, angle: deg}\n"

@@ -57,8 +57,8 @@ def test_recommendation_is_the_smallest_sufficient_target():
 
 
 def test_plan_cli(tmp_path, capsys):
-    js = tmp_path / "plan.json"
-    png = tmp_path / "plan.png"
+    js = tmp_path / "plans" / "plan.json"  # folders created as the other commands do (issue 16)
+    png = tmp_path / "figs" / "plan.png"
     code = main(["plan", "--distance", "31.4", "--target-diameter", "10", "--angular-resolution", "1.963",
                  "--required", "0.02", "--json", str(js), "--plot", str(png)])
     out, err = capsys.readouterr()

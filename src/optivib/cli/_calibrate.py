@@ -9,7 +9,7 @@ import click
 
 from .._errors import OptivibError
 from ._progress import progress_for
-from .options import check_output_file, expand_images
+from .options import check_output_file, expand_images, make_output_file_folder
 
 
 def _positive_float(ctx, param, value):
@@ -83,8 +83,8 @@ def calibrate(ctx: click.Context, images, board, square, output, fix_aspect_rati
         bar.close()
 
     cam = result.camera
-    cam.to_yaml(out)
-    plot_per_view_errors(result, plot_path)
+    cam.to_yaml(make_output_file_folder(out))
+    plot_per_view_errors(result, make_output_file_folder(plot_path))
 
     pv = cam.per_view_rms_px
     lines = [

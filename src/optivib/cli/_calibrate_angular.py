@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from .._errors import OptivibError
-from .options import check_output_file
+from .options import check_output_file, make_output_file_folder
 
 
 def _confidence(ctx, param, value):
@@ -127,10 +127,10 @@ def calibrate_angular(table, angle_unit, confidence, no_zenith, output, plot):
             + yaml.safe_dump(to_jsonable(record), sort_keys=False, default_flow_style=False, allow_unicode=True))
 
     with contextlib.ExitStack() as stack:
-        f = stack.enter_context(atomic_write(out))
+        f = stack.enter_context(atomic_write(make_output_file_folder(out)))
         f.write(text)
         if fig is not None:
-            png = stack.enter_context(atomic_path(plot_path))
+            png = stack.enter_context(atomic_path(make_output_file_folder(plot_path)))
             fig.savefig(png, format=fmt, dpi=120)
 
     t = cal.test

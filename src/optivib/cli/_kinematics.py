@@ -9,7 +9,7 @@ import logging
 import click
 
 from .._errors import OptivibError
-from .options import check_output_file
+from .options import check_output_file, make_output_file_folder
 
 logger = logging.getLogger(__name__)
 
@@ -132,7 +132,7 @@ def kinematics(encoders_csv, model, angle_unit, length_unit, joints, time_column
                        "t_s = %.6g); flagged in within_limits/violated", encoders_csv, n_out, n, chain.name,
                        per_joint, table.t_s[first])
 
-    with atomic_write(out) as f:
+    with atomic_write(make_output_file_folder(out)) as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(COLUMNS)
         for i in range(n):

@@ -46,16 +46,16 @@ def plan(distance_m, diameter_mm, arcsec_per_px, noise_sigma, contrast, blur_sig
     from ..evaluate._plan import plan_precision, recommend_diameter
     from ..io import atomic_write
     from ..io._tables import to_jsonable, versions
-    from .options import check_output_file
+    from .options import check_output_file, make_output_file_folder
 
     if diameter_mm is None and required_mm is None:
         raise OptivibError("give --target-diameter MM, --required MM, or both")
     if averaged and required_mm is None:
         raise OptivibError("--averaged needs --required MM")
     if json_path is not None:
-        check_output_file(json_path, "--json")
+        json_path = check_output_file(json_path, "--json")
     if plot_path is not None:
-        check_output_file(plot_path, "--plot")
+        plot_path = check_output_file(plot_path, "--plot")
     model = dict(noise_sigma=noise_sigma, contrast=contrast, blur_sigma_px=blur_sigma_px, n_frames=n_frames,
                  turbulence_arcsec=turbulence_arcsec)
     plans = []
@@ -93,13 +93,13 @@ def plan(distance_m, diameter_mm, arcsec_per_px, noise_sigma, contrast, blur_sig
         dist = np.linspace(max(distance_m * 0.1, 1.0), distance_m * 2.0, 40)
         curves = precision_curves(dias, dist, arcsec_per_px, **model)
         shown = plans + ([rec] if rec is not None else [])
-        plot_plan(shown, curves, plot_path, title=f"{arcsec_per_px:g}\"/px, noise {noise_sigma:g}, contrast "
-                                                  f"{contrast:g}, blur {blur_sigma_px:g} px, turbulence "
-                                                  f"{turbulence_arcsec:g}\"")
+        title = (f"{arcsec_per_px:g}\"/px, noise {noise_sigma:g}, contrast {contrast:g}, "
+                 f"blur {blur_sigma_px:g} px, turbulence {turbulence_arcsec:g}\"")
+        plot_plan(shown, curves, make_output_file_folder(plot_path), title=title)
     if json_path is not None:
         record = {"command": "plan", "plans": [p.__dict__ for p in plans],
                   "required_mm": required_mm, "averaged": averaged,
                   "recommended": None if rec is None else rec.__dict__, "versions": versions()}
-        with atomic_write(json_path) as f:
+        with atomic_write(make_output_file_folder(json_path)) as f:
             json.dump(to_jsonable(record), f, indent=2)
             f.write("\n")

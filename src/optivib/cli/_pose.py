@@ -15,7 +15,7 @@ import logging
 import click
 
 from .._errors import OptivibError
-from .options import check_output_file
+from .options import check_output_file, make_output_file_folder
 
 logger = logging.getLogger(__name__)
 
@@ -114,6 +114,6 @@ def pose(ctx, video, camera_path, marker, board, square_mm, marker_mm, dictionar
         n_amb = int((traj.reason == "ambiguous").sum())
         what = f"{n_amb} ambiguous" if n_amb else "never found"
         raise OptivibError(f"{video}: marker ({marker}) {what} in {traj.n} frames; nothing written")
-    write_marker_pose_csv(out, traj)
+    write_marker_pose_csv(make_output_file_folder(out), traj)
     logger.info("%s: %d of %d frames valid; corner sigma %.3g px", out, int(traj.valid.sum()), traj.n,
                 traj.meta["corner_sigma_px"])

@@ -61,7 +61,7 @@ def reference(encoders_path, imu_path, model, band, order, axes, stationary, ang
     from ..kinematics import load_model
     from ..kinematics._reference import reference_tcp, write_reference_rows
     from ..sensors import read_sensor_table
-    from .options import check_output_file
+    from .options import check_output_file, make_output_file_folder
 
     out = check_output_file(output)
     lo, hi = band
@@ -82,7 +82,7 @@ def reference(encoders_path, imu_path, model, band, order, axes, stationary, ang
     sidecar = out.with_suffix(".json")
     # both files are renamed into place only when both are complete
     with contextlib.ExitStack() as stack:
-        f = stack.enter_context(atomic_write(out))
+        f = stack.enter_context(atomic_write(make_output_file_folder(out)))
         write_reference_rows(f, ref)
         f = stack.enter_context(atomic_write(sidecar))
         json.dump(to_jsonable({"command": "reference", "encoders": str(encoders_path), "imu": str(imu_path),

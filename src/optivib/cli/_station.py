@@ -13,11 +13,11 @@ import math
 import signal
 import threading
 import time
-from pathlib import Path
 
 import click
 
 from .._errors import OptivibError, positive_float
+from .options import check_output_file, make_output_file_folder
 
 logger = logging.getLogger(__name__)
 
@@ -100,7 +100,6 @@ def record(ctx, address, duration, rate, distance_every, no_distance, edm_wait, 
     recording with an error, keeping the rows so far (marked incomplete).
     Ctrl-C stops a recording cleanly.
     """
-    from ..io._atomic import check_writable
     from ..totalstation import connect, record_station
     from ._progress import progress_for
 
@@ -108,10 +107,7 @@ def record(ctx, address, duration, rate, distance_every, no_distance, edm_wait, 
         raise OptivibError("--no-distance --distance-every: expected one of them, not both")
     if baud is not None and baud <= 0:
         raise OptivibError(f"--baud {baud}: expected a positive serial speed")
-    out = Path(output)
-    if not out.parent.is_dir():
-        raise OptivibError(f"{out.parent}: output folder does not exist")
-    check_writable(out.parent, f"{out.parent}: output folder")
+    out = check_output_file(output)
 
     stop = threading.Event()
     bar = progress_for(ctx.obj, label="samples")
@@ -121,7 +117,7 @@ def record(ctx, address, duration, rate, distance_every, no_distance, edm_wait, 
                     i.firmware_version, i.geocom_version)
         try:
             with _sigint_sets(stop):
-                summary = record_station(st, out, duration_s=duration, stop_event=stop, angle_rate_hz=rate,
+                summary = record_station(st, make_output_file_folder(out), duration_s=duration, stop_event=stop, angle_rate_hz=rate,
                                          distance_every_s=distance_every, distance_at_start=not no_distance,
                                          edm_wait_s=edm_wait, progress=bar)
         finally:

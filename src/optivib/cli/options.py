@@ -14,9 +14,9 @@ from pathlib import Path
 
 from .._errors import OptivibError
 from ..io import IMAGE_SUFFIXES, natural_sort_key
-from ..io._atomic import check_writable
+from ..io._atomic import check_writable, ensure_output_dir
 
-__all__ = ["IMAGE_SUFFIXES", "check_output_file", "expand_images", "natural_key"]
+__all__ = ["IMAGE_SUFFIXES", "check_output_file", "expand_images", "make_output_file_folder", "natural_key"]
 
 _GLOB_CHARS = re.compile(r"[*?\[]")
 
@@ -84,8 +84,12 @@ def expand_images(items, *, what: str = "IMAGES") -> list[Path]:
 def check_output_file(path: str | os.PathLike, option: str = "-o") -> Path:
     """Check, before any expensive work, that ``path`` can be written; create nothing.
 
-    The parent folder must exist and accept new files, and ``path`` must not
-    be a folder.  (A file at ``path`` is overwritten later, atomically.)
+    ``path`` must not be a folder, and its folder must exist or be creatable
+    (its nearest existing parent a writable folder), as for the commands that
+    write a folder (:func:`optivib.io.check_output_dir`).  The folder is made
+    by :func:`make_output_file_folder` when the results are written, so a
+    command that fails leaves no empty folder behind.  (A file at ``path`` is
+    overwritten later, atomically.)
 
     Raises
     ------
@@ -95,10 +99,16 @@ def check_output_file(path: str | os.PathLike, option: str = "-o") -> Path:
     p = Path(os.path.expanduser(os.fspath(path)))
     if p.is_dir():
         raise OptivibError(f"{option} {p}: is a folder, expected a file name")
-    parent = p.parent
-    if not parent.exists():
-        raise OptivibError(f"{option} {p}: output folder {parent} does not exist")
-    if not parent.is_dir():
-        raise OptivibError(f"{option} {p}: {parent} is not a folder")
-    check_writable(parent, f"{option} {p}: output folder {parent}")
+    existing = p.absolute().parent
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OptivibError(f"{option} {p}: cannot create output folder ({existing} is not a folder)")
+    check_writable(existing, f"{option} {p}: output folder {existing}")
     return p
+
+
+def make_output_file_folder(path: Path) -> Path:
+    """Create the folder of an output file checked by :func:`check_output_file`; return ``path``."""
+    ensure_output_dir(path.parent)
+    return path
