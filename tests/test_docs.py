@@ -36,3 +36,114 @@ def test_the_readme_is_short_and_its_links_exist():
     assert len(text.encode()) <= 10_000
     for target in re.findall(r"\]\(((?!https?://)[^)#]+)", text):
         assert (ROOT / target).exists(), target
+
+
+# ---------------------------------------------------------------------------------- documented commands
+_PLACEHOLDER = re.compile(r"\[|\]|\||\.\.\.|…|^[A-Z][A-Z0-9_.]*$|=[A-Z][A-Z0-9_]*$")
+
+
+def documented_commands() -> list[tuple[str, list[str]]]:
+    """Every ``optivib …`` command in a code block of the README and the docs, as (where, tokens).
+
+    Code blocks are fenced or indented by four spaces; ``\\`` continues a line; shell comments and
+    ``&&``/``;`` chains are split off; a leading ``$ `` or ``.venv/bin/`` is dropped."""
+    import shlex
+
+    found = []
+    for md in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        lines = md.read_text(encoding="utf-8").splitlines()
+        fenced = False
+        i = 0
+        while i < len(lines):
+            line, lineno = lines[i], i + 1
+            i += 1
+            if line.lstrip().startswith("```"):
+                fenced = not fenced
+                continue
+            if not (fenced or line.startswith("    ")):
+                continue
+            while line.rstrip().endswith("\\") and i < len(lines):
+                line = line.rstrip()[:-1] + " " + lines[i].strip()
+                i += 1
+            lexer = shlex.shlex(line.strip().removeprefix("$ "), posix=True, punctuation_chars=";&|")
+            lexer.whitespace_split = True
+            lexer.commenters = "#"
+            try:
+                tokens = list(lexer)
+            except ValueError:  # not shell (a YAML or Python block)
+                continue
+            command: list[str] = []
+            for tok in [*tokens, "&&"]:
+                if tok in ("&&", ";", "||"):
+                    if command and command[0].rsplit("/", 1)[-1] == "optivib":
+                        found.append((f"{md.relative_to(ROOT)}:{lineno}", command[1:]))
+                    command = []
+                elif tok != "|" or command[:1] != ["optivib"]:
+                    command.append(tok)
+    return found
+
+
+def _check_command(tokens: list[str]) -> None:
+    """Parse ``tokens`` as the real click commands do: the command, every option and the number of values
+    must exist, values must convert (numbers, choices), required arguments be there.  Paths are not
+    opened.  A synopsis (``[--noise 2]``, ``VIDEO``, ``A|B``, ``...``) is checked for its option names only."""
+    import click
+
+    from optivib.cli.main import cli
+
+    group_ctx = click.Context(cli)
+    while tokens and tokens[0].startswith("-"):
+        assert tokens[0] in ("-v", "-vv", "-q", "-qq", "--version", "--help"), tokens[0]
+        tokens = tokens[1:]
+    cmd, args, ctx = cli, tokens, group_ctx
+    while isinstance(cmd, click.Group):  # optivib station record …
+        assert args, "no subcommand"
+        name, args = args[0], args[1:]
+        sub = cmd.get_command(ctx, name)
+        assert sub is not None, f"no command {name!r}"
+        cmd, ctx = sub, click.Context(sub, info_name=name, parent=ctx)
+    names = {o for p in cmd.params for o in (*p.opts, *p.secondary_opts)} | {"--help"}
+    if any(_PLACEHOLDER.search(a) for a in args):
+        for a in args:
+            for opt in re.findall(r"(?:^|\[)(--?[a-z][a-z0-9-]*)", a):
+                assert opt in names, f"{ctx.info_name}: no option {opt}"
+        return
+    parser = cmd.make_parser(ctx)
+    try:
+        values, extra, _ = parser.parse_args(args=list(args))
+    except click.UsageError as exc:
+        raise AssertionError(f"{ctx.info_name}: {exc.format_message()}") from None
+    assert not extra, f"{ctx.info_name}: unexpected arguments {extra}"
+    for p in cmd.params:
+        raw = values.get(p.name)
+        if raw is None or raw == () or type(raw).__module__.startswith("click"):  # not given (click 8.2: UNSET)
+            assert not p.required or "--help" in args, f"{ctx.info_name}: {p.get_error_hint(ctx)} missing"
+            continue
+        if not isinstance(p.type, (click.Path, click.File)):
+            try:
+                p.type_cast_value(ctx, raw)
+            except click.BadParameter as exc:
+                raise AssertionError(f"{ctx.info_name} {p.get_error_hint(ctx)}: {exc.format_message()}") from None
+
+
+def test_documented_commands_parse():
+    """Every command the README and the docs show runs past click's parser (issue 16: documented commands
+    checked by a test): a renamed option, a removed command or a wrong choice in a page fails here."""
+    commands = documented_commands()
+    assert len(commands) > 40  # the extraction finds the pages' commands (57 today)
+    failures = []
+    for where, tokens in commands:
+        try:
+            _check_command(tokens)
+        except AssertionError as exc:
+            failures.append(f"{where}: optivib {' '.join(tokens)}\n    {exc}")
+    assert not failures, "\n".join(failures)
+
+
+def test_the_command_check_can_fail():
+    for bad, why in [(["trak", "v.mp4"], "no command"), (["track", "v.mp4", "--bord", "3x3"], "No such option"),
+                     (["spectrum", "t.csv", "--window", "triangle"], "window"), (["plan", "--distance", "x"], "distance"),
+                     (["report"], "missing"), (["plan", "[--nois 2]"], "no option --nois"),
+                     (["station", "recrd"], "no command"), (["report", "a", "b"], "unexpected")]:
+        with pytest.raises(AssertionError, match=why):
+            _check_command(bad)
