@@ -221,6 +221,25 @@ def test_exact_discretisation_between_imu_samples():
     assert res.t_s.size == t_imu.size + t_vis.size
 
 
+def test_a_fast_vibration_is_integrated_to_fourth_order():
+    """A 30 Hz, 1 mm vibration sampled at 500 Hz, noise-free accelerometer trusted over a noisy camera.
+
+    The linear interpolant of the samples alone integrates to an amplitude low by (2 pi f dt)^2 / 12 = 1.2 %
+    (12 um); with the curvature correction the residual is of fourth order, ~0.02 % (0.2 um) plus the
+    camera's pull (sigma 1 mm over 120 samples): below 1 um, where 12 um would fail by far.
+    """
+    f, amp, fs = 30.0, 1e-3, 500.0
+    t_imu = np.arange(2000) / fs
+    w = 2 * np.pi * f
+    acc = -w * w * amp * np.sin(w * t_imu)
+    t_vis = 0.0037 + np.arange(230) / 60.0
+    res = fuse_imu_vision(t_imu, acc, t_vis, amp * np.sin(w * t_vis), 1e-3, accel_noise_m_s2=1e-9,
+                          bias_random_walk_m_s3=1e-9)
+    m = (t_imu > 0.5) & (t_imu < 3.5)
+    err = res.disp_m[m] - amp * np.sin(w * t_imu[m])
+    assert np.abs(err).max() < 1e-6, np.abs(err).max()
+
+
 def test_coincident_times_share_nodes():
     t_imu = np.arange(1000) / 500.0
     rng = np.random.default_rng(0)

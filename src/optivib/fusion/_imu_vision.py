@@ -256,6 +256,28 @@ def estimate_accel_noise(t_s, acc_m_s2, *, valid=None, band_nyquist=NOISE_BAND_N
 # Kalman filter and smoother on the merged event stream
 # ---------------------------------------------------------------------------
 
+def _curvature_corrected(t: np.ndarray, a: np.ndarray, max_gap: float = 1.5) -> np.ndarray:
+    """``a_k - h_- h_+ a''_k / 12``: samples whose linear interpolant integrates like the sampled signal does
+    (:func:`fuse_imu_vision`, Notes), to fourth order in ``2 pi f dt``.
+
+    ``a''_k`` is the second divided difference on the spacings ``h_- = t_k - t_{k-1}``, ``h_+ = t_{k+1} - t_k``;
+    the first and last samples and those next to a gap wider than ``max_gap`` median spacings are kept.
+
+    >>> t = np.arange(6) * 0.1
+    >>> np.allclose(_curvature_corrected(t, 2 + 3 * t + 4 * t ** 2)[1:-1], 2 + 3 * t[1:-1] + 4 * t[1:-1] ** 2 - 0.01 * 8 / 12)
+    True
+    """
+    out = np.array(a, dtype=float)
+    if a.size < 3:
+        return out
+    h = np.diff(t)
+    hm, hp = h[:-1], h[1:]
+    d2 = 2.0 * ((a[2:] - a[1:-1]) / hp - (a[1:-1] - a[:-2]) / hm) / (hm + hp)
+    regular = np.maximum(hm, hp) <= max_gap * float(np.median(h))
+    out[1:-1] -= np.where(regular, hm * hp * d2 / 12.0, 0.0)
+    return out
+
+
 def _forward(t, u, z, r, qa, qb, x0, p0, store: bool):
     """Kalman filter over the nodes ``t`` (input ``u`` linear between nodes, measurement ``z`` where finite).
 
@@ -511,9 +533,21 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
         F = \begin{bmatrix} 1 & dt & -dt^2/2 \\ 0 & 1 & -dt \\ 0 & 0 & 1 \end{bmatrix},\quad
         x_{k+1} = F x_k + \begin{bmatrix} dt^2 (2 u_k + u_{k+1}) / 6 \\ dt (u_k + u_{k+1}) / 2 \\ 0 \end{bmatrix}.
 
-    Integrating the linear interpolant of a sampled tone of frequency ``f``
-    reads its amplitude low by about ``(2 pi f dt)^2 / 12`` (0.3 % at 15 Hz,
-    1.2 % at 30 Hz for 500 Hz sampling) where the accelerometer dominates.
+    *Curvature between samples.* The linear interpolant of a sampled tone of
+    frequency ``f`` integrates to an amplitude low by about ``(2 pi f dt)^2 / 12``
+    (0.3 % at 15 Hz, 1.2 % at 30 Hz for 500 Hz sampling): on a boom vibrating by
+    1 mm that is micrometres, as much as a good camera's noise, and the
+    innovations show it as a NIS well above 1.  So the samples are first
+    corrected for the curvature the interpolant misses (the Euler-Maclaurin
+    term of the trapezoid rule): ``u_k - h_- h_+ u''_k / 12`` with ``u''_k`` the
+    three-point second difference on the local spacings ``h_-``, ``h_+``
+    (:func:`_curvature_corrected`; left as sampled at the record's ends and next
+    to gaps wider than 1.5 median intervals).  For a tone this is
+    ``u (1 + sin^2(pi f dt) / 3)``, and the residual gain error is of fourth
+    order: 0.02 % at 30 Hz for 500 Hz sampling.  Linear and quadratic
+    accelerations are unchanged and integrated exactly.  The correction raises
+    the white noise of the samples by at most a third, at the Nyquist frequency,
+    where the double integration suppresses it ``(2 pi f)^2``-fold.
 
     *Process noise.* With the continuous model ``dx/dt = A x + B u + G n``,
     ``A = [[0,1,0],[0,0,-1],[0,0,0]]``, noise ``n = [w, eta]`` on velocity
@@ -611,7 +645,7 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
     # nodes: IMU times in the span + vision times in the span (all of them, so that output="vision" works)
     imu_in_span = (t_imu >= span[0]) & (t_imu <= span[1])
     nodes, imu_node, vis_node = _merge_nodes(t_imu[imu_in_span], t_vis[in_span_vis], tol=1e-6 * dt_imu)
-    u = np.interp(nodes, t_in, a_in) - b0
+    u = np.interp(nodes, t_in, _curvature_corrected(t_in, a_in)) - b0
     z = np.full(nodes.size, np.nan)
     r = np.full(nodes.size, np.nan)
     vis_idx_span = np.flatnonzero(in_span_vis)
