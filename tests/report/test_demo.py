@@ -165,14 +165,30 @@ def test_summary_table_holds_numbers_recomputed_from_the_csv_files(demo):
     assert record["errors_mm"]["rms"][1] == pytest.approx(ref["rms"][1], rel=1e-9)
 
 
-def test_cli_demo_short_run(tmp_path, capsys):
-    out = tmp_path / "cli"
-    assert main(["-q", "demo", "-o", str(out), "--duration", "2", "--seed", "1"]) == 0
+def test_cli_demo_quiet_prints_only_the_report_and_passes_its_options(demo, tmp_path, capsys, monkeypatch):
+    # The CLI is a thin wrapper over run_demo (the fixture's full run); its options reach the config, and the
+    # summary's reproduce line names the non-default ones.
+    import dataclasses
+
+    import optivib.report._demo as mod
+
+    res, _, _ = demo
+    seen = {}
+
+    def fake(outdir, *, seed, config, progress):
+        seen.update(seed=seed, config=config)
+        return res
+
+    monkeypatch.setattr(mod, "run_demo", fake)
+    assert main(["-q", "demo", "-o", str(tmp_path / "cli"), "--duration", "2", "--seed", "1"]) == 0
     text = capsys.readouterr().out.strip().splitlines()
-    assert text == [f"report: {out / 'report.html'} (and {out / 'summary.md'})"]  # -q: only where the report is
-    assert (out / "summary.md").is_file() and (out / "recording.mp4").is_file() and (out / "report.html").is_file()
-    md = (out / "summary.md").read_text(encoding="utf-8")
+    assert text == [f"report: {res.files['report']} (and {res.files['summary']})"]  # -q: only where the report is
+    assert seen["seed"] == 1 and seen["config"].duration_s == 2 and seen["config"].n_frames == 200
+    short = dataclasses.replace(res, config=seen["config"], seed=1)
+    md = mod._summary_markdown(short, demo_scene(seen["config"], seed=1))
     assert "2 s (200 frames)" in md and "--duration 2" in md and "--seed 1" in md
+    full = res.files["summary"].read_text(encoding="utf-8")
+    assert "8 s (800 frames)" in full and "--duration" not in full and "--seed 0" in full
 
 
 def test_cli_demo_prints_a_three_line_summary(demo, tmp_path, capsys, monkeypatch):
