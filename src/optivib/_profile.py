@@ -25,15 +25,16 @@ def pixel_profile(coords: np.ndarray, a: float, b: float, blur_sigma_px: float =
     ----------
     coords : (n,) ndarray
         Pixel centre coordinates (integers), px.
-    a, b : float
-        Interval ends, px, ``a <= b``.
+    a, b : float or ndarray
+        Interval ends, px, ``a <= b``; arrays broadcast against ``coords`` (e.g. ``(m, 1)`` ends and
+        ``(m, n)`` coordinates: ``m`` intervals at once).
     blur_sigma_px : float
         Standard deviation of the Gaussian blur, px (0: none).
 
     Returns
     -------
-    (n,) ndarray
-        Fraction of each pixel covered (after blur), in ``[0, 1]``.
+    ndarray
+        Fraction of each pixel covered (after blur), in ``[0, 1]``, of the broadcast shape.
 
     Examples
     --------

@@ -95,20 +95,34 @@ class Rectangle:
 
 def render_rectangles(image_shape: tuple[int, int], rects: Sequence[Rectangle], *, offset_xy_px=(0.0, 0.0),
                       blur_sigma_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
-    """Add exactly anti-aliased rectangles, shifted by ``offset_xy_px``, to a float64 image."""
+    """Add exactly anti-aliased rectangles, shifted by ``offset_xy_px``, to a float64 image.
+
+    The edge profiles of all rectangles are evaluated in one call per axis (each over the widest
+    rectangle's window; the extra samples are not used), then added one rectangle at a time, in order.
+    """
     h, w = image_shape
     img = np.zeros((h, w)) if out is None else out
+    if not len(rects):
+        return img
     ox, oy = float(offset_xy_px[0]), float(offset_xy_px[1])
     reach = 1.0 + 6.0 * float(blur_sigma_px)
-    for r in rects:
-        xa, xb, ya, yb = r.x0 + ox, r.x1 + ox, r.y0 + oy, r.y1 + oy
-        j0, j1 = max(int(np.floor(xa - reach)), 0), min(int(np.ceil(xb + reach)) + 1, w)
-        i0, i1 = max(int(np.floor(ya - reach)), 0), min(int(np.ceil(yb + reach)) + 1, h)
-        if j0 >= j1 or i0 >= i1:
-            continue
-        px = pixel_profile(np.arange(j0, j1), xa, xb, blur_sigma_px)
-        py = pixel_profile(np.arange(i0, i1), ya, yb, blur_sigma_px)
-        img[i0:i1, j0:j1] += r.value * np.outer(py, px)
+    e = np.array([(r.x0, r.x1, r.y0, r.y1) for r in rects], float)
+    xa, xb, ya, yb = e[:, 0] + ox, e[:, 1] + ox, e[:, 2] + oy, e[:, 3] + oy
+    j0 = np.maximum(np.floor(xa - reach).astype(np.int64), 0)
+    j1 = np.minimum(np.ceil(xb + reach).astype(np.int64) + 1, w)
+    i0 = np.maximum(np.floor(ya - reach).astype(np.int64), 0)
+    i1 = np.minimum(np.ceil(yb + reach).astype(np.int64) + 1, h)
+    keep = np.flatnonzero((j0 < j1) & (i0 < i1))
+    if not keep.size:
+        return img
+    nx, ny = int((j1 - j0)[keep].max()), int((i1 - i0)[keep].max())
+    px = pixel_profile((j0[keep, None] + np.arange(nx)).astype(float), xa[keep, None], xb[keep, None],
+                       blur_sigma_px)
+    py = pixel_profile((i0[keep, None] + np.arange(ny)).astype(float), ya[keep, None], yb[keep, None],
+                       blur_sigma_px)
+    for n, k in enumerate(keep.tolist()):
+        r0, r1, c0, c1 = int(i0[k]), int(i1[k]), int(j0[k]), int(j1[k])
+        img[r0:r1, c0:c1] += rects[k].value * np.outer(py[n, :r1 - r0], px[n, :c1 - c0])
     return img
 
 
