@@ -447,6 +447,94 @@ def _merge_nodes(t_imu_span: np.ndarray, t_vis_span: np.ndarray, tol: float):
 # public entry point
 # ---------------------------------------------------------------------------
 
+def _checked_inputs(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, imu_valid, vis_valid, initial_bias_sigma_m_s2,
+                    output):
+    """The arrays of :func:`fuse_imu_vision` checked (its Raises): ``t_imu, acc, imu_ok, t_vis, z, sigma, vis_ok,
+    sigma0``, the masks with non-finite samples removed."""
+    if output not in ("imu", "vision", "all"):
+        raise OptivibError(f"output {output!r}: expected 'imu', 'vision' or 'all'")
+    t_imu = _times(t_imu_s, "t_imu_s")
+    acc = _vector(acc_m_s2, "acc_m_s2")
+    _same_length(acc, "acc_m_s2", t_imu.size, "t_imu_s")
+    t_vis = _times(t_vis_s, "t_vis_s")
+    z_all = _vector(disp_m, "disp_m")
+    _same_length(z_all, "disp_m", t_vis.size, "t_vis_s")
+    sig = np.asarray(sigma_m, dtype=float) if np.ndim(sigma_m) else np.full(t_vis.size, float(sigma_m))
+    sig = _vector(sig, "sigma_m")
+    _same_length(sig, "sigma_m", t_vis.size, "t_vis_s")
+    imu_ok = _mask(imu_valid, t_imu.size, "imu_valid") & np.isfinite(acc)
+    vis_ok = _mask(vis_valid, t_vis.size, "vis_valid") & np.isfinite(z_all) & np.isfinite(sig)
+    bad_sigma = vis_ok & ~(sig > 0)
+    if bad_sigma.any():
+        i = int(np.flatnonzero(bad_sigma)[0])
+        raise OptivibError(f"sigma_m[{i}] = {sig[i]:g}: expected a standard deviation > 0 m for a valid sample")
+    if imu_ok.sum() < MIN_IMU_SAMPLES:
+        raise OptivibError(f"acc_m_s2: expected at least {MIN_IMU_SAMPLES} valid samples, got {int(imu_ok.sum())}")
+    sigma0 = _nonneg(initial_bias_sigma_m_s2, "initial_bias_sigma_m_s2", "m/s^2")
+    if sigma0 == 0:
+        raise OptivibError("initial_bias_sigma_m_s2 0: expected a standard deviation > 0 m/s^2")
+    return t_imu, acc, imu_ok, t_vis, z_all, sig, vis_ok, sigma0
+
+
+def _static_correction(t_in: np.ndarray, a_in: np.ndarray, initial_bias_m_s2) -> tuple[float, str]:
+    """``initial_bias_m_s2`` of :func:`fuse_imu_vision` as a number, and where it came from."""
+    if isinstance(initial_bias_m_s2, str):
+        if initial_bias_m_s2 != "mean":
+            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a number in m/s^2 or 'mean'")
+        # time-weighted mean (trapezoid) so irregular sampling does not bias it
+        b0 = float(np.sum(0.5 * (a_in[1:] + a_in[:-1]) * np.diff(t_in)) / (t_in[-1] - t_in[0]))
+        b0_source = "mean of the record"
+    else:
+        try:
+            b0 = float(initial_bias_m_s2)
+        except (TypeError, ValueError):
+            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a number in m/s^2 or 'mean'") \
+                from None
+        if not math.isfinite(b0):
+            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a finite number in m/s^2")
+        b0_source = "given"
+    return b0, b0_source
+
+
+def _nis_check(nis_used: np.ndarray) -> tuple[float, tuple[float, float], int]:
+    """Mean NIS of the used vision samples after the burn-in, its 95 % interval (chi2(n)/n), the burn-in."""
+    from scipy.stats import chi2
+
+    burn_in = NIS_BURN_IN if nis_used.size > NIS_BURN_IN + 1 else 0
+    tail = nis_used[burn_in:]
+    lo, hi = (float(v) / tail.size for v in chi2.ppf([0.025, 0.975], tail.size))
+    return float(np.mean(tail)), (lo, hi), burn_in
+
+
+def _at_output_times(output, xs, sd, b0, nodes, t_imu, imu_node, imu_in_span, imu_ok, t_vis, vis_node,
+                     in_span_vis):
+    """The smoothed states ``xs`` and their standard deviations ``sd`` (per node) at the output times of
+    :func:`fuse_imu_vision`: ``(t_out, values, valid)``, the bias with the static correction ``b0`` added."""
+    def pick(node_index, out_n, where):
+        out = {k: np.full(out_n, np.nan) for k in ("p", "v", "b", "sp", "sv", "sb")}
+        for key, col in (("p", xs[:, 0]), ("v", xs[:, 1]), ("b", xs[:, 2]),
+                         ("sp", sd[:, 0]), ("sv", sd[:, 1]), ("sb", sd[:, 2])):
+            out[key][where] = col[node_index]
+        out["b"][where] += b0
+        return out
+
+    if output == "imu":
+        t_out = t_imu
+        vals = pick(imu_node, t_imu.size, imu_in_span)
+        valid_out = imu_in_span & imu_ok
+    elif output == "vision":
+        t_out = t_vis
+        vals = pick(vis_node, t_vis.size, in_span_vis)
+        valid_out = in_span_vis.copy()
+    else:
+        t_out = nodes
+        vals = pick(np.arange(nodes.size), nodes.size, np.ones(nodes.size, bool))
+        valid_out = np.ones(nodes.size, bool)
+        invalid_imu_nodes = imu_node[~imu_ok[imu_in_span]]
+        valid_out[invalid_imu_nodes] = False
+    return t_out, vals, valid_out
+
+
 def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_m_s2=None,
                     bias_random_walk_m_s3=None, vis_valid=None, imu_valid=None, smoother=True,
                     initial_bias_m_s2=0.0, initial_bias_sigma_m_s2=1.0, output="imu") -> FusedDisplacement:
@@ -581,45 +669,11 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
     Vision samples outside the time span of the valid IMU samples cannot be
     reached and are not used (counted in ``settings``).
     """
-    if output not in ("imu", "vision", "all"):
-        raise OptivibError(f"output {output!r}: expected 'imu', 'vision' or 'all'")
-    t_imu = _times(t_imu_s, "t_imu_s")
-    acc = _vector(acc_m_s2, "acc_m_s2")
-    _same_length(acc, "acc_m_s2", t_imu.size, "t_imu_s")
-    t_vis = _times(t_vis_s, "t_vis_s")
-    z_all = _vector(disp_m, "disp_m")
-    _same_length(z_all, "disp_m", t_vis.size, "t_vis_s")
-    sig = np.asarray(sigma_m, dtype=float) if np.ndim(sigma_m) else np.full(t_vis.size, float(sigma_m))
-    sig = _vector(sig, "sigma_m")
-    _same_length(sig, "sigma_m", t_vis.size, "t_vis_s")
-    imu_ok = _mask(imu_valid, t_imu.size, "imu_valid") & np.isfinite(acc)
-    vis_ok = _mask(vis_valid, t_vis.size, "vis_valid") & np.isfinite(z_all) & np.isfinite(sig)
-    bad_sigma = vis_ok & ~(sig > 0)
-    if bad_sigma.any():
-        i = int(np.flatnonzero(bad_sigma)[0])
-        raise OptivibError(f"sigma_m[{i}] = {sig[i]:g}: expected a standard deviation > 0 m for a valid sample")
-    if imu_ok.sum() < MIN_IMU_SAMPLES:
-        raise OptivibError(f"acc_m_s2: expected at least {MIN_IMU_SAMPLES} valid samples, got {int(imu_ok.sum())}")
-    sigma0 = _nonneg(initial_bias_sigma_m_s2, "initial_bias_sigma_m_s2", "m/s^2")
-    if sigma0 == 0:
-        raise OptivibError("initial_bias_sigma_m_s2 0: expected a standard deviation > 0 m/s^2")
+    t_imu, acc, imu_ok, t_vis, z_all, sig, vis_ok, sigma0 = _checked_inputs(
+        t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, imu_valid, vis_valid, initial_bias_sigma_m_s2, output)
 
     t_in, a_in = t_imu[imu_ok], acc[imu_ok]
-    if isinstance(initial_bias_m_s2, str):
-        if initial_bias_m_s2 != "mean":
-            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a number in m/s^2 or 'mean'")
-        # time-weighted mean (trapezoid) so irregular sampling does not bias it
-        b0 = float(np.sum(0.5 * (a_in[1:] + a_in[:-1]) * np.diff(t_in)) / (t_in[-1] - t_in[0]))
-        b0_source = "mean of the record"
-    else:
-        try:
-            b0 = float(initial_bias_m_s2)
-        except (TypeError, ValueError):
-            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a number in m/s^2 or 'mean'") \
-                from None
-        if not math.isfinite(b0):
-            raise OptivibError(f"initial_bias_m_s2 {initial_bias_m_s2!r}: expected a finite number in m/s^2")
-        b0_source = "given"
+    b0, b0_source = _static_correction(t_in, a_in, initial_bias_m_s2)
     dt_imu = float(np.median(np.diff(t_in)))
     span = (float(t_in[0]), float(t_in[-1]))
     in_span_vis = (t_vis >= span[0]) & (t_vis <= span[1])
@@ -680,36 +734,11 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
     innovation[vis_idx_span[use_span]] = innov[vis_node[use_span]]
     sigma_innov[vis_idx_span[use_span]] = np.sqrt(s_inn[vis_node[use_span]])
     nis = innovation ** 2 / sigma_innov ** 2
-    nis_used = nis[used]
-    tail = nis_used[NIS_BURN_IN:] if nis_used.size > NIS_BURN_IN + 1 else nis_used
-    nis_mean = float(np.mean(tail))
-    from scipy.stats import chi2
-
-    lo, hi = (float(v) / tail.size for v in chi2.ppf([0.025, 0.975], tail.size))
+    nis_mean, (lo, hi), burn_in = _nis_check(nis[used])
     consistent = bool(lo <= nis_mean <= hi)
 
-    def pick(node_index, out_n, where):
-        out = {k: np.full(out_n, np.nan) for k in ("p", "v", "b", "sp", "sv", "sb")}
-        for key, col in (("p", xs[:, 0]), ("v", xs[:, 1]), ("b", xs[:, 2]),
-                         ("sp", sd[:, 0]), ("sv", sd[:, 1]), ("sb", sd[:, 2])):
-            out[key][where] = col[node_index]
-        out["b"][where] += b0
-        return out
-
-    if output == "imu":
-        t_out = t_imu
-        vals = pick(imu_node, t_imu.size, imu_in_span)
-        valid_out = imu_in_span & imu_ok
-    elif output == "vision":
-        t_out = t_vis
-        vals = pick(vis_node, t_vis.size, in_span_vis)
-        valid_out = in_span_vis.copy()
-    else:
-        t_out = nodes
-        vals = pick(np.arange(nodes.size), nodes.size, np.ones(nodes.size, bool))
-        valid_out = np.ones(nodes.size, bool)
-        invalid_imu_nodes = imu_node[~imu_ok[imu_in_span]]
-        valid_out[invalid_imu_nodes] = False
+    t_out, vals, valid_out = _at_output_times(output, xs, sd, b0, nodes, t_imu, imu_node, imu_in_span,
+                                              imu_ok, t_vis, vis_node, in_span_vis)
 
     settings = {
         "accel_noise_m_s2": sigma_a,
@@ -727,7 +756,7 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
         "prior_sigma_vel_m_s": PRIOR_SIGMA_VEL_M_S,
         "smoother": bool(smoother),
         "output": output,
-        "input_hold": "linear between samples",
+        "input_hold": "linear between curvature-corrected samples",
         "dt_imu_s": dt_imu,
         "fs_imu_hz": 1.0 / dt_imu,
         "imu_span_s": list(span),
@@ -738,7 +767,7 @@ def fuse_imu_vision(t_imu_s, acc_m_s2, t_vis_s, disp_m, sigma_m, *, accel_noise_
         "n_vision_used": int(used.sum()),
         "n_vision_outside_imu_span": n_outside,
         "n_nodes": int(nodes.size),
-        "nis_burn_in": NIS_BURN_IN if nis_used.size > NIS_BURN_IN + 1 else 0,
+        "nis_burn_in": burn_in,
         "nis_mean": nis_mean,
         "nis_interval_95": [lo, hi],
         "consistent": consistent,
