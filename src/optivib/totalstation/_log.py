@@ -97,6 +97,60 @@ def _versions() -> dict:
     return package_versions(("optivib", "geocompy", "pyserial", "numpy"))
 
 
+def _check_recording(duration_s, stop_event, angle_rate_hz, distance_every_s) -> None:
+    """The arguments of :func:`record_station` that say when to poll and stop, checked."""
+    if duration_s is None and stop_event is None:
+        raise OptivibError("record_station: expected duration_s or stop_event (else it would never stop)")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise OptivibError(f"duration_s {duration_s!r}: expected a positive time in s")
+    if not (math.isfinite(angle_rate_hz) and 0 < angle_rate_hz <= 1000):
+        raise OptivibError(f"angle_rate_hz {angle_rate_hz!r}: expected a rate in (0, 1000] Hz")
+    if distance_every_s is not None and not (math.isfinite(distance_every_s) and distance_every_s > 0):
+        raise OptivibError(f"distance_every_s {distance_every_s!r}: expected a positive time in s")
+
+
+def _sidecar(station, out: Path, utc0, t0: float, t_end: float, *, angle_rate_hz, distance_every_s,
+             distance_at_start, duration_s, rows, angle_samples, invalid_rows, distances, late_slots, complete,
+             stopped_by, error) -> dict:
+    """The ``station.json`` record of a recording by :func:`record_station`."""
+    info = getattr(station, "info", None)
+    meta = {
+        "format": "optivib-station-log",
+        "format_version": 1,
+        "csv": out.name,
+        "address": getattr(station, "address", None),
+        "instrument": {
+            "name": getattr(info, "name", None),
+            "serial_number": getattr(info, "serial_number", None),
+            "firmware_version": getattr(info, "firmware_version", None),
+            "geocom_version": getattr(info, "geocom_version", None),
+            "double_precision": getattr(info, "double_precision", None),
+        },
+        "utc_start": utc0.isoformat(timespec="microseconds"),
+        "host_monotonic_start_s": t0,
+        "angle_rate_hz": angle_rate_hz,
+        "distance_every_s": distance_every_s,
+        "distance_at_start": distance_at_start,
+        "duration_s": duration_s,
+        "recorded_s": t_end,
+        "rows": rows,
+        "angle_samples": angle_samples,
+        "invalid_rows": invalid_rows,
+        "distances": distances,
+        "late_slots": late_slots,
+        "complete": complete,
+        "stopped_by": stopped_by,
+        "error": error,
+        "rpcs": {"angles": "TMC_GetAngle1 (2003), automatic inclination",
+                 "distance": "TMC_DoMeasure (2008, TMC_DEF_DIST) + TMC_GetSimpleMea (2108)"},
+        "units": {"t_s": "s (host monotonic clock, from host_monotonic_start_s)", "utc": "ISO 8601",
+                  "hz_rad": "rad", "v_rad": "rad", "cross_tilt_rad": "rad", "length_tilt_rad": "rad",
+                  "slope_distance_m": "m", "rc": "GeoCOM return code", "valid": "1 if rc == 0"},
+        "versions": _versions(),
+    }
+    return meta
+
+
 def record_station(station, out_csv, *, duration_s: float | None = None, stop_event: threading.Event | None = None,
                    angle_rate_hz: float = 20.0, distance_every_s: float | None = None, distance_at_start: bool = True,
                    edm_wait_s: float = 3.0, progress: Callable[[int, int | None], None] | None = None,
@@ -142,14 +196,7 @@ def record_station(station, out_csv, *, duration_s: float | None = None, stop_ev
         recording stops: the rows so far are kept in ``out_csv``, the sidecar
         says ``"complete": false`` and the error, and the error is raised.
     """
-    if duration_s is None and stop_event is None:
-        raise OptivibError("record_station: expected duration_s or stop_event (else it would never stop)")
-    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-        raise OptivibError(f"duration_s {duration_s!r}: expected a positive time in s")
-    if not (math.isfinite(angle_rate_hz) and 0 < angle_rate_hz <= 1000):
-        raise OptivibError(f"angle_rate_hz {angle_rate_hz!r}: expected a rate in (0, 1000] Hz")
-    if distance_every_s is not None and not (math.isfinite(distance_every_s) and distance_every_s > 0):
-        raise OptivibError(f"distance_every_s {distance_every_s!r}: expected a positive time in s")
+    _check_recording(duration_s, stop_event, angle_rate_hz, distance_every_s)
     if isinstance(station, (str, Path)):
         from ._station import connect
 
@@ -232,41 +279,10 @@ def record_station(station, out_csv, *, duration_s: float | None = None, stop_ev
         t_end = time.monotonic() - t0
 
     complete = error is None and not interrupted
-    info = getattr(station, "info", None)
-    meta = {
-        "format": "optivib-station-log",
-        "format_version": 1,
-        "csv": out.name,
-        "address": getattr(station, "address", None),
-        "instrument": {
-            "name": getattr(info, "name", None),
-            "serial_number": getattr(info, "serial_number", None),
-            "firmware_version": getattr(info, "firmware_version", None),
-            "geocom_version": getattr(info, "geocom_version", None),
-            "double_precision": getattr(info, "double_precision", None),
-        },
-        "utc_start": utc0.isoformat(timespec="microseconds"),
-        "host_monotonic_start_s": t0,
-        "angle_rate_hz": angle_rate_hz,
-        "distance_every_s": distance_every_s,
-        "distance_at_start": distance_at_start,
-        "duration_s": duration_s,
-        "recorded_s": t_end,
-        "rows": n_rows,
-        "angle_samples": n_angle,
-        "invalid_rows": n_invalid,
-        "distances": n_dist,
-        "late_slots": n_late,
-        "complete": complete,
-        "stopped_by": stopped_by,
-        "error": error,
-        "rpcs": {"angles": "TMC_GetAngle1 (2003), automatic inclination",
-                 "distance": "TMC_DoMeasure (2008, TMC_DEF_DIST) + TMC_GetSimpleMea (2108)"},
-        "units": {"t_s": "s (host monotonic clock, from host_monotonic_start_s)", "utc": "ISO 8601",
-                  "hz_rad": "rad", "v_rad": "rad", "cross_tilt_rad": "rad", "length_tilt_rad": "rad",
-                  "slope_distance_m": "m", "rc": "GeoCOM return code", "valid": "1 if rc == 0"},
-        "versions": _versions(),
-    }
+    meta = _sidecar(station, out, utc0, t0, t_end, angle_rate_hz=angle_rate_hz, distance_every_s=distance_every_s,
+                    distance_at_start=distance_at_start, duration_s=duration_s, rows=n_rows, angle_samples=n_angle,
+                    invalid_rows=n_invalid, distances=n_dist, late_slots=n_late, complete=complete,
+                    stopped_by=stopped_by, error=error)
     with atomic_write(side) as fj:
         json.dump(meta, fj, indent=2)
         fj.write("\n")
