@@ -99,15 +99,12 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
     >>> cfg.target.board, cfg.scale.mm_per_px
     ((3, 3), 0.5)
     """
-    from .io import check_output_dir, decoder_threads_beside_tracking, ensure_output_dir, open_video
-    from .io._video import is_lossy
-    from .io._tables import versions, write_points_csv, write_run_json, write_targets_csv
-    from .track import run_trackers
+    from .io import check_output_dir, ensure_output_dir
+    from .io._tables import write_points_csv, write_run_json, write_targets_csv
 
     t0 = time.perf_counter()
     config = (MeasureConfig() if config is None else config).validate()
-    tgt, sc = config.target, config.scale
-    references = list(tgt.references)
+    sc = config.scale
     outdir = check_output_dir(outdir)  # created when the results are written: a failed run leaves nothing
     # read the small inputs first, so a bad file fails before the long work
     scaling = Scaling(config)
@@ -119,6 +116,34 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         station = load_station_log(config.station.log)
         if scaling.distance_m is None and sc.mm_per_px is None and camera is None:
             scaling.distance_m = station.distance_m
+    video, name, lossy = _open_source(source, config, camera)
+    tracker = config.tracker(source_name=name)
+    tracks_list, parallel, skipped = _track(video, tracker, source, config, name, progress, cluster)
+    stability = None
+    if station is not None:
+        tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
+    tracks_list, disps = scaling(tracks_list)
+    have_mm = any(d is not None for d in disps)
+    ensure_output_dir(outdir)
+    files = {"points": outdir / "points.csv", "targets": outdir / "targets.csv", "run": outdir / "run.json"}
+    write_points_csv(files["points"], tracks_list, disps if have_mm else None)
+    write_targets_csv(files["targets"], tracks_list, disps if have_mm else None)
+    elapsed = time.perf_counter() - t0
+    first = tracks_list[0]
+    if first.truncated:
+        log.warning("%s", first.truncation_message or f"{name}: the video ended early")
+    info = _run_record(config, video, name, lossy, skipped, tracks_list, disps, scaling, station, stability,
+                       parallel, files, elapsed)
+    write_run_json(files["run"], info)
+    return MeasureResult(tracks=tracks_list, displacement=disps, outdir=outdir, files=files, run_info=info)
+
+
+def _open_source(source, config: MeasureConfig, camera):
+    """The frames of ``source`` (a file opened with the config's input options, or the given iterable), its
+    name, and whether its codec is lossy (warned about); a calibrated camera must match its image size."""
+    from .io import decoder_threads_beside_tracking, open_video
+    from .io._video import is_lossy
+
     video = source
     if isinstance(source, (str, Path, list, tuple)):
         # decoded in its own thread, on the cores the tracker leaves free
@@ -126,14 +151,22 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                            prefetch=4, decoder_threads=decoder_threads_beside_tracking())
     name = str(getattr(video, "path", source))
     if camera is not None and hasattr(video, "image_shape") and tuple(video.image_shape) != tuple(camera.image_shape):
-        raise OptivibError(f"{sc.camera}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "
+        raise OptivibError(f"{config.scale.camera}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "
                            f"images, video is {video.image_shape[1]}x{video.image_shape[0]}")
     lossy = is_lossy(getattr(video, "codec", ""), getattr(video, "codec_profile", ""))
     if lossy:
         log.warning("%s: %s video is lossy; the per-frame sigma covers image noise only, and the compression "
                     "error (typically 0.01-0.03 px at camera quality) enters it only where the record's scatter "
                     "about a smooth motion shows it (run.json: targets[].pixel_locking)", name, video.codec)
-    tracker = config.tracker(source_name=name)
+    return video, name, lossy
+
+
+def _track(video, tracker, source, config: MeasureConfig, name: str, progress, cluster):
+    """Run ``tracker`` over ``video``, serially or on a Dask ``cluster``: ``(tracks, parallel, skipped)``,
+    ``parallel`` what ``run.json`` says of how it ran (None: serially, as asked), ``skipped`` the frames
+    the reader skipped."""
+    from .track import run_trackers
+
     correct_locking = config.target.pixel_locking is not False
     parallel = None
     skipped = None
@@ -150,19 +183,18 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
                                    correct_locking=correct_locking)[0]
     if skipped is None:
         skipped = list(getattr(video, "skipped_frames", []))
-    stability = None
-    if station is not None:
-        tracks_list, stability = _apply_station(tracks_list, station, config.station_options())
-    tracks_list, disps = scaling(tracks_list)
-    have_mm = any(d is not None for d in disps)
-    ensure_output_dir(outdir)
-    files = {"points": outdir / "points.csv", "targets": outdir / "targets.csv", "run": outdir / "run.json"}
-    write_points_csv(files["points"], tracks_list, disps if have_mm else None)
-    write_targets_csv(files["targets"], tracks_list, disps if have_mm else None)
-    elapsed = time.perf_counter() - t0
+    return tracks_list, parallel, skipped
+
+
+def _run_record(config: MeasureConfig, video, name, lossy, skipped, tracks_list, disps, scaling, station,
+                stability, parallel, files, elapsed) -> dict:
+    """The ``run.json`` record of a run of :func:`measure_video`."""
+    from .io._tables import versions
+
+    tgt, sc = config.target, config.scale
+    references = list(tgt.references)
     first = tracks_list[0]
-    if first.truncated:
-        log.warning("%s", first.truncation_message or f"{name}: the video ended early")
+    have_mm = any(d is not None for d in disps)
     measured = [(t, d) for t, d in zip(tracks_list, disps) if t.target not in set(references)] or \
         list(zip(tracks_list, disps))
     valid_sig = [t.target_sigma_px[t.target_valid] for t, _ in measured]
@@ -211,8 +243,7 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         "versions": versions(),
         "files": {k: v.name for k, v in files.items()},
     }
-    write_run_json(files["run"], info)
-    return MeasureResult(tracks=tracks_list, displacement=disps, outdir=outdir, files=files, run_info=info)
+    return info
 
 
 def _target_info(t, target_type, board_size, square_size_mm, references) -> dict:
