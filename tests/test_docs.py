@@ -147,3 +147,48 @@ def test_the_command_check_can_fail():
                      (["station", "recrd"], "no command"), (["report", "a", "b"], "unexpected")]:
         with pytest.raises(AssertionError, match=why):
             _check_command(bad)
+
+
+def documented_sessions() -> list[tuple[str, str, str]]:
+    """The runnable examples of the docs: a code-block line ``$ optivib …`` (``\\`` continues it) and the
+    output shown under it, up to the next ``$`` line, a blank line or the block's end: (where, command, want)."""
+    found = []
+    for md in sorted((ROOT / "docs").rglob("*.md")):
+        lines = md.read_text(encoding="utf-8").splitlines()
+        i = 0
+        while i < len(lines):
+            line = lines[i]
+            i += 1
+            if not line.startswith("    $ optivib "):
+                continue
+            where = f"{md.relative_to(ROOT)}:{i}"
+            command = line[6:]
+            while command.rstrip().endswith("\\") and i < len(lines):
+                command = command.rstrip()[:-1] + " " + lines[i].strip()
+                i += 1
+            want = []
+            while i < len(lines) and lines[i].startswith("    ") and not lines[i].startswith("    $ "):
+                want.append(lines[i][4:])
+                i += 1
+            found.append((where, command, "\n".join(want) + "\n"))
+    return found
+
+
+def test_documented_examples_print_what_the_docs_show(tmp_path):
+    """Doctest for the CLI (issue 16): each ``$ optivib …`` example of the docs runs, from a folder where
+    ``tests/`` is the repository's, and prints what the page shows (``...`` matches anything, whitespace
+    runs are one space: doctest's ELLIPSIS and NORMALIZE_WHITESPACE)."""
+    import doctest
+    import shlex
+
+    sessions = documented_sessions()
+    assert len(sessions) >= 3
+    (tmp_path / "tests").symlink_to(ROOT / "tests", target_is_directory=True)
+    checker = doctest.OutputChecker()
+    flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+    for where, command, want in sessions:
+        proc = subprocess.run([sys.executable, "-m", "optivib.cli.main", *shlex.split(command)[1:]], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, f"{where}: {command}\n{proc.stderr}"
+        assert checker.check_output(want, proc.stdout, flags), \
+            f"{where}: {command}\n" + checker.output_difference(doctest.Example(command, want), proc.stdout, flags)
