@@ -1,5 +1,5 @@
 """The import graph points one way: the measuring path never imports the simulator, io and geometry do not
-import the trackers (issue 16, item 3).  Read from the source with ast: every import, at any depth."""
+import the trackers, and no module reaches itself through imports (issue 16, item 3).  Read from the source with ast: every import, at any depth."""
 
 import ast
 from pathlib import Path
@@ -67,3 +67,72 @@ def test_figures_come_from_report():
     """Only report/ draws: the CLI and the measuring modules hand data to report's plot functions."""
     assert not (bad := _violations(("report/",), "matplotlib.pyplot")), bad
     assert not (bad := _violations(("report/",), "matplotlib.figure")), bad
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """``module -> modules it imports`` (any depth; ``from P import m`` is an arrow to the submodule ``P.m``
+    when there is one, else to ``P``)."""
+    def name(p: Path) -> str:
+        parts = ["optivib", *p.relative_to(SRC).with_suffix("").parts]
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+    files = {name(p): p for p in SRC.rglob("*.py")}
+    graph = {}
+    for mod, p in files.items():
+        pkg = ["optivib", *p.relative_to(SRC).with_suffix("").parts[:-1]]
+        out = set()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Import):
+                out.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                base = pkg[: len(pkg) - node.level + 1] if node.level else []
+                target = ".".join([*base, node.module] if node.module else base)
+                subs = {f"{target}.{a.name}" for a in node.names} & files.keys()
+                out.update(subs or {target})
+        graph[mod] = (out & files.keys()) - {mod}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index, low, on, stack, comps = {}, {}, set(), [], []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    comps.append(sorted(comp))
+    return comps
+
+
+def test_no_import_cycles():
+    """No module reaches itself through imports, lazy ones included (issue 16: no cycle in the import graph)."""
+    assert _cycles(_module_graph()) == []
+    # the check sees a cycle where there is one
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -171,7 +171,7 @@ def _track(video, tracker, source, config: MeasureConfig, name: str, progress, c
     parallel = None
     skipped = None
     if cluster is not None and isinstance(source, (str, Path, list, tuple)):
-        from .scaleout import track_on_cluster
+        from .scaleout._chunks import track_on_cluster
 
         tracks_list, parallel, skipped, _, _ = track_on_cluster(
             cluster, video, tracker, source=source, video_options={"fps_hz": config.input.fps_hz},
