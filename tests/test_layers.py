@@ -1,5 +1,6 @@
 """The import graph points one way: the measuring path never imports the simulator, io and geometry do not
-import the trackers, and no module reaches itself through imports (issue 16, item 3).  Read from the source with ast: every import, at any depth."""
+import the trackers, and no module reaches itself through imports (issue 16, item 3).  Read from the source
+with ast: every import, at any depth."""
 
 import ast
 from pathlib import Path
