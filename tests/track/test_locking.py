@@ -64,6 +64,33 @@ def test_locking_removed_from_a_record_that_visits_every_phase():
     np.testing.assert_allclose(out.point_dxy_px[:, 0], out.target_dxy_px, atol=2e-4)
 
 
+def test_a_phase_function_of_both_axes_is_removed():
+    """A round feature on a colour lattice: its x error depends on its y phase too (period 2 px in both).
+    The terms of the x phase alone leave most of it; the cross-axis terms (chosen by AICc) remove it."""
+    rng = np.random.default_rng(5)
+    t = np.arange(600) / 60.0
+    true = np.stack([2.6 * np.sin(2 * np.pi * 0.7 * t), 2.3 * np.sin(2 * np.pi * 1.1 * t + 1.0)], axis=1)
+    ref = np.array([50.3, 40.7])
+
+    def bias(p):  # 5 mpx peak, a product of the two phases
+        return 0.005 * np.stack([np.sin(np.pi * p[:, 0]) * np.cos(np.pi * p[:, 1]),
+                                 np.cos(np.pi * p[:, 0]) * np.sin(np.pi * p[:, 1])], axis=1)
+
+    sigma = 0.001
+    meas = true + bias(ref + true) - bias(ref[None])[0] + sigma * rng.standard_normal(true.shape)
+    out = correct_pixel_locking(_tracks(meas, sigma, tuple(ref)))
+    axes = out.settings["pixel_locking"]["axes"]
+    assert all(a["applied"] and a["cross_axis"] for a in axes), axes
+    e_before = (meas - true) - (meas - true).mean(axis=0)
+    e_after = (out.target_dxy_px - true) - (out.target_dxy_px - true).mean(axis=0)
+    # bias RMS ~2.5 mpx over noise 1 mpx; afterwards the noise plus the fit's own error (24 terms from 600
+    # samples: ~sqrt(48/600) sigma), so within 20 % of sigma
+    assert np.all(e_before.std(axis=0) > 2.0 * sigma)
+    assert np.all(e_after.std(axis=0) < 1.2 * sigma), e_after.std(axis=0)
+    sig = np.sqrt(out.target_cov_px2[:, 1, 1])
+    assert 0.8 < (e_after[:, 1] / sig).std() < 1.25
+
+
 def test_no_locking_nothing_removed_and_sigma_kept():
     rng = np.random.default_rng(2)
     t = np.arange(600) / 60.0

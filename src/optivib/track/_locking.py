@@ -19,7 +19,13 @@ with ``s`` a cubic B-spline in time and the harmonics ``f_j`` of the position: k
 frames (2 to 48) and the harmonic order (1-3 cycles/px with 0.5, 1.5; or 1-6 with 0.5-2.5: sharp optics
 and small fill factors need the higher ones) chosen together by AICc, fitted by weighted least squares
 (weights ``1/sigma^2``) per axis on the whole target.  Harmonics of a period are used only where the
-motion spans 1.5 periods and every tenth of it holds samples.
+motion spans 1.5 periods and every tenth of it holds samples.  An edge's error depends on its own axis'
+phase only, but a round feature on a colour lattice (Bayer) has an x error that depends on its y phase
+too: a third candidate adds, with period 2 px (0.5, 1, 1.5 cycles/px), the harmonics of the other axis'
+position and the products of the two axes' (24 terms), offered where the motions of both axes cover
+the plane of the two phases (5 x 5 cells of 3 samples or more).  On the speckle benchmark's Bayer
+camera it takes the points tracker from 2.6 to 1.4-1.65 x the bound, with honest sigma; the AICc
+leaves the checkerboard's and the circle's edges with the one-axis terms.
 
 The bias is removed only where the record *resolves* the motion, because when the spline cannot
 follow the motion, the harmonics of the position take up its misfit instead (a 3 Hz vibration at 50
@@ -65,7 +71,7 @@ from scipy.sparse.linalg import splu
 
 from ._result import Tracks
 
-__all__ = ["correct_pixel_locking", "a_priori_locking_px", "LOCKING_FREQS_PER_PX"]
+__all__ = ["correct_pixel_locking", "a_priori_locking_px", "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
 
 log = logging.getLogger(__name__)
 
@@ -88,9 +94,50 @@ def _harmonics(u: np.ndarray, freqs) -> np.ndarray:
                            for f in freqs], axis=1) if freqs else np.zeros((u.size, 0))
 
 
-def _relative_harmonics(u: np.ndarray, u_ref: float, freqs) -> np.ndarray:
-    """The harmonics at ``u`` minus those at the reference position: the bias relative to the template's."""
-    return _harmonics(u, freqs) - _harmonics(np.array([u_ref]), freqs)
+#: harmonics (cycles/px) of the two-dimensional phase function: period 2 px in both axes (a Bayer lattice)
+CROSS_FREQS_PER_PX = (0.5, 1.0, 1.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Basis:
+    """The phase function's terms along one axis: harmonics ``freqs`` (cycles/px) of the position ``u`` on
+    that axis, and with ``cross`` also of the position ``v`` on the other axis and their products (a
+    target whose x error depends on its y phase too: round features on a colour lattice)."""
+
+    freqs: tuple
+    cross: bool = False
+
+    def design(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        hu = _harmonics(u, self.freqs)
+        if not self.cross:
+            return hu
+        hv = _harmonics(v, self.freqs)
+        prod = [hu[:, 2 * j + a] * hv[:, 2 * j + b] for j in range(len(self.freqs)) for a in (0, 1) for b in (0, 1)]
+        return np.concatenate([hu, hv, np.stack(prod, axis=1)], axis=1)
+
+    def relative(self, u: np.ndarray, v: np.ndarray, u_ref: float, v_ref: float) -> np.ndarray:
+        """The terms at ``(u, v)`` minus those at the reference position: the bias relative to the template's."""
+        return self.design(u, v) - self.design(np.array([u_ref]), np.array([v_ref]))
+
+    def grid(self) -> np.ndarray:
+        """The terms over one period of the phase (of both axes with ``cross``)."""
+        if not self.cross:
+            return self.design(_PHASES, np.zeros_like(_PHASES))
+        uu, vv = np.meshgrid(_PHASES[::5], _PHASES[::5])
+        return self.design(uu.ravel(), vv.ravel())
+
+    def as_dict(self) -> dict:
+        return {"freqs_per_px": list(self.freqs), "cross_axis": self.cross}
+
+
+def _covered_jointly(u: np.ndarray, v: np.ndarray, period: float = 2.0, bins: int = 5) -> bool:
+    """Both axes' motions cover ``period`` (:func:`_covered`) and every cell of a ``bins`` x ``bins`` grid
+    of the two phases holds at least 3 samples."""
+    if not (_covered(u, period) and _covered(v, period)):
+        return False
+    iu = np.floor((u / period % 1.0) * bins).astype(int) % bins
+    iv = np.floor((v / period % 1.0) * bins).astype(int) % bins
+    return bool(np.bincount(iu * bins + iv, minlength=bins * bins).min() >= 3)
 
 
 def _covered(u: np.ndarray, period: float) -> bool:
@@ -130,7 +177,7 @@ def _solve(B, F, x, w):
 
 @dataclasses.dataclass
 class _AxisFit:
-    freqs: tuple
+    basis: _Basis
     a: np.ndarray
     cov: np.ndarray
     applied: bool
@@ -161,11 +208,12 @@ def a_priori_locking_px(edge_sigma_px: float) -> float:
     return float(np.exp(-2.0 * np.pi ** 2 * edge_sigma_px ** 2) / np.pi)
 
 
-def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
+def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
+    """Fit of ``x`` (one axis; ``v`` the other axis' positions, for a cross-axis ``basis``)."""
     u = x_ref + x
     w = 1.0 / s
     B = _spline_basis(k, dk)
-    F = _harmonics(u, freqs)
+    F = basis.design(u, v)
     a, cov, r1, m1 = _solve(B, F, x, w)
     _, _, r0, m0 = _solve(B, np.zeros((x.size, 0)), x, w)
     chi1, chi0 = float(r1 @ r1), float(r0 @ r0)
@@ -175,7 +223,7 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
     scale = chi1 / dof  # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter
     fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / scale
     p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
-    H = _harmonics(_PHASES, freqs)
+    H = basis.grid()
     g = H @ a
     white_p, rho = _whiteness(r1)
     # The phase function must not depend on how closely the spline may follow the motion: refitted with
@@ -200,7 +248,7 @@ def _fit_axis(k, x, s, x_ref, dk, freqs) -> _AxisFit | None:
             reason = f"the residual is not white (autocorrelation {rho:.2f}): the motion is not resolved"
         elif 0.5 * np.ptp(g) > _MAX_LOCKING_PX:
             reason = f"fitted amplitude {0.5 * np.ptp(g):.2g} px is beyond pixel locking (> {_MAX_LOCKING_PX} px)"
-    return _AxisFit(tuple(freqs), a, cov * scale, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
+    return _AxisFit(basis, a, cov * scale, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
                     rho, change, reason)
 
 
@@ -265,19 +313,23 @@ def _best_knots(k, x, w, F):
     return best
 
 
-def _choose_model(k, x, s, x_ref) -> tuple[int, tuple]:
-    """Knot spacing (frames) and harmonics (cycles/px) of the lowest AICc; harmonics only where the motion
-    covers their period (:func:`_covered`; none at all: ``(0, ())``)."""
+def _choose_model(k, x, s, x_ref, v) -> tuple[int, _Basis | None]:
+    """Knot spacing (frames) and phase-function terms of the lowest AICc; harmonics only where the motion
+    covers their period (:func:`_covered`), the cross-axis terms only where the motions of both axes
+    cover the plane of the two phases (:func:`_covered_jointly`; none at all: ``(0, None)``)."""
     u = x_ref + x
+    candidates = [_Basis(tuple(f for f in order if _covered(u, 1.0 if f >= 1 else 2.0)))
+                  for order in LOCKING_FREQS_PER_PX]
+    if _covered_jointly(u, v):
+        candidates.append(_Basis(CROSS_FREQS_PER_PX, cross=True))
     best = None
-    for order in LOCKING_FREQS_PER_PX:
-        freqs = tuple(f for f in order if _covered(u, 1.0 if f >= 1 else 2.0))
-        if not freqs:
+    for basis in candidates:
+        if not basis.freqs:
             continue
-        b = _best_knots(k, x, 1.0 / s, _harmonics(u, freqs))
+        b = _best_knots(k, x, 1.0 / s, basis.design(u, v))
         if b is not None and (best is None or b[0] < best[0]):
-            best = (b[0], b[1], freqs)
-    return (best[1], best[2]) if best else (0, ())
+            best = (b[0], b[1], basis)
+    return (best[1], best[2]) if best else (0, None)
 
 
 def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
@@ -310,25 +362,27 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     PS = np.array(tracks.point_sigma_px, float)
     ref = np.asarray(tracks.target_ref_xy_px, float)
     pref = np.asarray(tracks.point_ref_xy_px, float)
+    D0, PD0 = D.copy(), PD.copy()  # the other axis' positions, as measured
     axes, sys_rms = [], []
     for ax in range(2):
+        ox = 1 - ax
         x = D[tv, ax]
         s = np.maximum(_axis_sigma(C[tv], ax), 1e-12)
-        u = ref[ax] + x
-        dk, freqs = _choose_model(k[tv], x, s, ref[ax])
-        entry = {"observable": bool(freqs), "span_px": float(np.ptp(x))}
-        fit = _fit_axis(k[tv], x, s, ref[ax], dk, freqs) if freqs else None
-        if freqs and fit is None:
+        u, v = ref[ax] + x, ref[ox] + D0[tv, ox]
+        dk, basis = _choose_model(k[tv], x, s, ref[ax], v)
+        entry = {"observable": basis is not None, "span_px": float(np.ptp(x))}
+        fit = _fit_axis(k[tv], x, s, ref[ax], dk, basis, v) if basis is not None else None
+        if basis is not None and fit is None:
             entry.update(observable=False)
         if fit is not None:
-            entry.update(period_px=2.0 if min(freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
-                         p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), freqs_per_px=list(freqs),
+            entry.update(period_px=2.0 if min(basis.freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
+                         p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), **basis.as_dict(),
                          residual_whiteness_p=fit.whiteness_p, residual_max_autocorr=fit.max_autocorr,
                          finer_knots_change_px=fit.finer_change_px)
             if fit.reason:
                 entry["not_applied"] = fit.reason
         if fit is not None and fit.applied:
-            g = _relative_harmonics(u, ref[ax], freqs)
+            g = basis.relative(u, v, ref[ax], ref[ox])
             D[tv, ax] = x - g @ fit.a
             var = np.einsum("ij,jk,ik->i", g, fit.cov, g)
             # the per-frame sigma comes from the registration residual, which held the template's misfit
@@ -342,10 +396,10 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                 pv = np.all(np.isfinite(PD[:, j]), axis=1) & np.isfinite(PS[:, j])
                 if pv.sum() < _MIN_SAMPLES:
                     continue
-                xp = PD[pv, j, ax]
-                pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, freqs)
+                xp, vp = PD[pv, j, ax], pref[j, ox] + PD0[pv, j, ox]
+                pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, basis, vp)
                 if pf is not None and pf.applied:
-                    gp = _relative_harmonics(pref[j, ax] + xp, pref[j, ax], freqs)
+                    gp = basis.relative(pref[j, ax] + xp, vp, pref[j, ax], pref[j, ox])
                     PD[pv, j, ax] = xp - gp @ pf.a
         else:
             sys_rms.append(0.0 if fit is not None and fit.reason == _NOT_SIGNIFICANT else float("nan"))
