@@ -234,3 +234,33 @@ def test_optivib_fuse_reads_topics_of_a_bag(tmp_path, capsys):
     assert ev[0]["name"] == "est" and ev[0]["pairs"] == N
     # APE of 1 mm per axis noise: the norm, sqrt(3) mm, within 30 % (50 samples)
     assert ev[0]["ape"]["translation_m"]["rmse"] == pytest.approx(np.sqrt(3) * 1e-3, rel=0.3)
+
+
+def test_optivib_kinematics_reads_joint_states_from_a_bag(tmp_path, capsys):
+    """``optivib kinematics BAG#/joint_states --model concrete-pump``: the joint positions (rad, header stamps)
+    through the D-H chain, the same TCP as the chain's own forward kinematics; a bag joint missing from
+    the model's list is a one-line error naming the joints."""
+    from optivib.cli.main import main
+    from optivib.kinematics import load_model
+
+    chain = load_model("concrete-pump")
+    m = _Msgs(Stores.ROS1_NOETIC)
+    T = m.T
+    q = np.array([[0.2 + 0.001 * k, 0.5, -0.4 + 0.002 * k, -0.3] for k in range(100)])
+    js = [(T0 + k / 100.0, T["sensor_msgs/msg/JointState"](header=m.header(T0 + k / 100.0, ""),
+                                                           name=list(chain.joint_names), position=q[k],
+                                                           velocity=np.zeros(4), effort=np.zeros(4)))
+          for k in range(100)]
+    bag = tmp_path / "boom.bag"
+    with Writer1(bag) as w:
+        _write(w, m, [("/joint_states", "sensor_msgs/msg/JointState", js)])
+    out = tmp_path / "tcp" / "tcp.csv"
+    assert main(["-q", "kinematics", f"{bag}#/joint_states", "--model", "concrete-pump", "-o", str(out)]) == 0, \
+        capsys.readouterr().err
+    rows = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(rows["X_mm"], chain.fk(q).position_m[:, 0] * 1e3, atol=1e-6)
+    np.testing.assert_allclose(rows["Z_mm"], chain.fk(q).position_m[:, 2] * 1e3, atol=1e-6)
+    np.testing.assert_allclose(np.diff(rows["t_s"]), 0.01, atol=1e-6)
+    assert main(["kinematics", f"{bag}#/joint_states", "--model", "crane-6dof", "-o", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "rotation" in err and "crane-6dof" in err, err
