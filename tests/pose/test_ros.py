@@ -206,6 +206,11 @@ def test_euroc_imu_csv_as_a_sensor_table(tmp_path):
     assert tab.fs_hz == pytest.approx(200.0, rel=1e-4) and tab.jitter < 1e-4
     assert tab.t_s[0] == pytest.approx(1403636579.758555392, abs=3e-7)
     np.testing.assert_allclose(tab.column("acc_z_m_s2")[10], -2.39262925, atol=1e-12)
+    rows[5] = rows[5].replace(str(t0 + 4 * 5_000_000), "1.4e18", 1)  # a float where the ns integer belongs
+    f.write_text("\n".join(rows) + "\n")
+    with pytest.raises(OptivibError, match=r"data\.csv line 6: column '#timestamp \[ns\]': expected an "
+                                           r"integer time stamp in ns, got '1\.4e18'$"):
+        read_sensor_table(f, kind="imu")
 
 
 def test_optivib_fuse_reads_topics_of_a_bag(tmp_path, capsys):

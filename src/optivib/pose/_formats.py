@@ -34,6 +34,7 @@ import numpy as np
 
 from .._errors import OptivibError
 from ..io._csvfile import csv_records, first_failure, mask_of, read_csv_columns
+from ..io._stamps import ns_stamps_s
 from ._trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -677,7 +678,7 @@ def read_euroc(path, *, name: str | None = None, frame: str = "world") -> Trajec
         raise OptivibError(f"{path}: line {head_i + 1}: expected position columns p_*_x, p_*_y, p_*_z; the header "
                            f"has {', '.join(head)}")
     has_q = None not in qc
-    rows, lines, t_ns = [], [], []
+    fields, lines = [], []
     for i, raw in enumerate(lines_all[head_i + 1:], head_i + 2):
         s = raw.strip()
         if not s or s.startswith("#"):
@@ -685,18 +686,14 @@ def read_euroc(path, *, name: str | None = None, frame: str = "world") -> Trajec
         f = s.split(",")
         if len(f) != len(head):
             raise OptivibError(f"{path}: line {i}: expected {len(head)} fields (as the header), got {len(f)}")
-        try:
-            t_ns.append(int(f[0]))  # ns since the epoch: 19 digits, more than a float holds
-        except ValueError:
-            raise OptivibError(f"{path}: line {i}, column 1 (timestamp [ns]): expected an integer, got "
-                               f"{f[0].strip()!r}") from None
-        rows.append([_num(f[j], path, i, j + 1, head[j]) for j in (*pc, *(qc if has_q else ()))])
+        fields.append(f)
         lines.append(i)
-    if not rows:
+    if not lines:
         raise OptivibError(f"{path}: no poses found (a header only?)")
+    # ns since the epoch, exactly; as float64 s: ~0.2 us steps, far below any pose rate
+    _, t = ns_stamps_s([f[0] for f in fields], lambda k, c: f"{path}: line {lines[k]}, column 1 (timestamp [ns])")
+    rows = [[_num(f[j], path, i, j + 1, head[j]) for j in (*pc, *(qc if has_q else ()))] for f, i in zip(fields, lines)]
     a = np.array(rows, float)
-    t_ns = np.array(t_ns, dtype=np.int64)
-    t = t_ns * 1e-9  # float64 s since the epoch: ~0.2 us steps, far below any pose rate
     q = a[:, 3:7] if has_q else np.tile([0.0, 0.0, 0.0, 1.0], (a.shape[0], 1))
     valid = None if has_q else np.zeros(a.shape[0], bool)
     reasons = None if has_q else np.full(a.shape[0], "no_orientation", dtype=object)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptivibError
+from ..io._stamps import ns_stamps_s
 
 __all__ = ["STANDARD_GRAVITY_M_S2", "SensorTable", "read_sensor_table", "unit_factor"]
 
@@ -578,15 +579,8 @@ class _EurocColumns(_Columns):
     def floats(self, name: str) -> np.ndarray:
         if name != "t_s":
             return self.csv.floats(self.raw[name])
-        text = self.csv._raw(self.raw["t_s"])
-        ns = np.empty(len(text), dtype=np.int64)
-        for i, c in enumerate(text):
-            try:
-                ns[i] = int(str(c).strip())
-            except ValueError:
-                raise OptivibError(f"{self.path} {self.where(i)}: column {self.raw['t_s']!r} is {str(c).strip()!r}, "
-                                   "expected an integer time stamp in ns") from None
-        return ns * 1e-9
+        return ns_stamps_s(self.csv._raw(self.raw["t_s"]),
+                           lambda i, c: f"{self.path} {self.where(i)}: column {self.raw['t_s']!r}")[1]
 
     def _raw(self, name: str):
         return self.csv._raw(self.raw[name])
