@@ -62,11 +62,9 @@ def associate(est: Trajectory, ref: Trajectory, *, method: str = "interpolate",
         raise OptivibError(f"association {method!r}: expected one of {', '.join(ASSOCIATIONS)}")
     ve, vr = np.flatnonzero(est.valid), np.flatnonzero(ref.valid)
     if method == "interpolate":
-        from ._fusion import resample
+        from ._fusion import interpolated_pairs
 
-        r = resample(ref, est.t_s[ve])
-        ok = r.valid
-        ie, rq, rR = ve[ok], r.position_m[ok], r.quat_xyzw[ok]
+        ie, rq, rR = interpolated_pairs(est, ref, ve)
         pairs = (est.t_s[ie], est.position_m[ie], est.quat_xyzw[ie], rq, rR)
         md = None
     else:

@@ -276,17 +276,20 @@ def pose_error_samples(traj: Trajectory, reference: Trajectory, *, window=None):
     if window is not None:
         t0, t1 = window
         m &= (traj.t_s >= t0) & (traj.t_s <= t1)
-    t = traj.t_s[m]
-    ref = resample(reference, t)
+    i, p_ref, q_ref = interpolated_pairs(traj, reference, np.flatnonzero(m))
+    err = np.empty((i.size, 6))
+    err[:, :3] = traj.position_m[i] - p_ref
+    if i.size:
+        err[:, 3:] = rotation_error(traj.quat_xyzw[i], q_ref)
+    return traj.t_s[i], err
+
+
+def interpolated_pairs(traj: Trajectory, reference: Trajectory, index: np.ndarray):
+    """The samples ``index`` of ``traj`` at whose times the reference interpolates to a valid pose
+    (:func:`resample`), and those reference poses: ``(index_kept, position_m, quat_xyzw)``."""
+    ref = resample(reference, traj.t_s[index])
     ok = ref.valid
-    t = t[ok]
-    p = traj.position_m[m][ok]
-    q = traj.quat_xyzw[m][ok]
-    err = np.empty((t.size, 6))
-    err[:, :3] = p - ref.position_m[ok]
-    if t.size:
-        err[:, 3:] = rotation_error(q, ref.quat_xyzw[ok])
-    return t, err
+    return index[ok], ref.position_m[ok], ref.quat_xyzw[ok]
 
 
 def _check_window(window):
