@@ -45,8 +45,10 @@ def _open(path: Path):
     return reader
 
 
-def ros_messages(path, topic: str, types) -> tuple[str, list[tuple[int, object]]]:
-    """``(msgtype, [(receive time ns, message), ...])`` of ``topic`` in the bag at ``path``.
+def ros_messages(path, topic: str, types, *, optional: tuple[str, ...] = ()):
+    """``(msgtype, [(receive time ns, message), ...])`` of ``topic`` in the bag at ``path``; with
+    ``optional`` topics, read in the same pass, a third item: ``{topic: [(receive time ns, message), ...]}``
+    for each of them (empty when the bag has none).
 
     Raises
     ------
@@ -64,7 +66,11 @@ def ros_messages(path, topic: str, types) -> tuple[str, list[tuple[int, object]]
         if msgtype not in types:
             raise OptivibError(f"{path}#{topic}: message type {msgtype} is not supported here; expected one of "
                                f"{', '.join(types)}")
-        return msgtype, [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
+        extra = [c for c in reader.connections if c.topic in optional and c.topic != topic]
+        msgs, others = [], {t: [] for t in optional if t != topic}
+        for c, t, raw in reader.messages(connections=conns + extra):
+            (msgs if c.topic == topic else others[c.topic]).append((t, reader.deserialize(raw, c.msgtype)))
+        return (msgtype, msgs, others) if optional else (msgtype, msgs)
     finally:
         reader.close()
 

@@ -67,11 +67,11 @@ def read_ros_trajectory(path, topic: str, *, chain: str | None = None, name: str
         chain or with a chain that never connects (naming the frames the topic has), no message.
     """
     path = Path(path)
-    msgtype, msgs = ros_messages(path, topic, POSE_TYPES)
+    msgtype, msgs, also = ros_messages(path, topic, POSE_TYPES, optional=("/tf_static",))
     if msgtype == "tf2_msgs/msg/TFMessage":
         if not chain or "->" not in chain:
             raise OptivibError(f"{path}#{topic}: a TF topic needs the chain, {path}#{topic}:PARENT->CHILD")
-        return _tf_chain(path, topic, msgs, chain, name=name)
+        return _tf_chain(path, topic, msgs + also.get("/tf_static", []), chain, name=name)
     if chain:
         raise OptivibError(f"{path}#{topic}:{chain}: a chain is only for TF topics; {topic} is {msgtype}")
     if not msgs:
@@ -98,7 +98,7 @@ def read_ros_trajectory(path, topic: str, *, chain: str | None = None, name: str
 
 
 def _tf_chain(path: Path, topic: str, msgs, chain: str, *, name=None) -> Trajectory:
-    """Compose ``PARENT->CHILD`` from the transforms of ``topic`` (plus /tf_static when present)."""
+    """Compose ``PARENT->CHILD`` from the transforms ``msgs`` (those of ``topic`` and of /tf_static)."""
     from scipy.spatial.transform import Rotation
 
     from ._fusion import resample
@@ -114,11 +114,6 @@ def _tf_chain(path: Path, topic: str, msgs, chain: str, *, name=None) -> Traject
                                                                               ts)[:2]))
 
     add(msgs)
-    if topic != "/tf_static":
-        try:
-            add(ros_messages(path, "/tf_static", ("tf2_msgs/msg/TFMessage",))[1])
-        except OptivibError:
-            pass  # no static transforms in this bag
     # breadth-first search over the links, either direction
     adj: dict[str, list] = {}
     for a, b in edges:
