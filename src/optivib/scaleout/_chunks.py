@@ -89,7 +89,6 @@ def plan_chunks(first: int, end: int, key_frames: np.ndarray, run_in: int, n_chu
 
 @dataclass
 class _ChunkResult:
-    k: int
     start: int
     stop: int | None
     state_start: bytes
@@ -102,7 +101,7 @@ class _ChunkResult:
     skipped: list = field(default_factory=list)
 
 
-def _track_chunk(k: int, tracker_bytes: bytes, source, video_options: dict, seek_index, run_in_start: int,
+def _track_chunk(tracker_bytes: bytes, source, video_options: dict, seek_index, run_in_start: int,
                  start: int, stop: int | None, image_shape: tuple) -> _ChunkResult:
     """On a worker: track the frames ``[start, stop)`` after a run-in from ``run_in_start``."""
     from ..io import open_video
@@ -130,7 +129,7 @@ def _track_chunk(k: int, tracker_bytes: bytes, source, video_options: dict, seek
     records = tracker.recorded()
     state_end = tracker.handover_state()
     tracker._forget_recorded()
-    return _ChunkResult(k=k, start=start, stop=stop, state_start=state_start, state_end=state_end, records=records,
+    return _ChunkResult(start=start, stop=stop, state_start=state_start, state_end=state_end, records=records,
                         frames=frames, tracker=pickle.dumps(tracker, protocol=pickle.HIGHEST_PROTOCOL),
                         truncated=truncated, message=message, skipped=skipped)
 
@@ -225,6 +224,25 @@ def track_on_cluster(client, video, tracker: FrameTracker, *, source, video_opti
         truncated, msg
 
 
+def _chunk_result(future, k: int, plan: ChunkPlan, source) -> _ChunkResult | str:
+    """The result of chunk ``k``'s task; a string saying why when a worker could not read the source
+    (an :class:`OptivibError` there: the caller tracks serially).
+
+    Raises
+    ------
+    OptivibError
+        The task failed on the cluster (a worker killed after Dask's retries, a lost scheduler, ...).
+    """
+    try:
+        return future.result()
+    except OptivibError as exc:
+        return f"chunk {k} (from frame {plan.start[k]}): {exc}"
+    except Exception as exc:
+        raise OptivibError(f"{source}: chunk {k} (frames {plan.start[k]}-"
+                           f"{'end' if plan.stop[k] is None else plan.stop[k] - 1}) failed on the cluster "
+                           f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None
+
+
 def _run_chunks(client, tracker: FrameTracker, plan: ChunkPlan, source, video_options, index, image_shape,
                 progress, done: int, total):
     """The chunks' results in order (each the serial run's) and the chunks tracked again; or a string
@@ -237,21 +255,16 @@ def _run_chunks(client, tracker: FrameTracker, plan: ChunkPlan, source, video_op
     [index_f] = client.scatter([index], broadcast=True, hash=False)
     futures = {}
     for k in range(len(plan)):
-        f = client.submit(_track_chunk, k, tracker_f, source, video_options, index_f, plan.run_in_start[k],
+        f = client.submit(_track_chunk, tracker_f, source, video_options, index_f, plan.run_in_start[k],
                           plan.start[k], plan.stop[k], image_shape, key=f"optivib-chunk-{k}-{tag}", pure=False)
         futures[f] = k
     results: dict[int, _ChunkResult] = {}
     try:
         for f in as_completed(list(futures), loop=client.loop):
             k = futures[f]
-            try:
-                res = f.result()
-            except OptivibError as exc:
-                return f"chunk {k} (from frame {plan.start[k]}): {exc}"
-            except Exception as exc:  # KilledWorker after Dask's retries, a lost scheduler, ...
-                raise OptivibError(f"{source}: chunk {k} (frames {plan.start[k]}-"
-                                   f"{'end' if plan.stop[k] is None else plan.stop[k] - 1}) failed on the cluster "
-                                   f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None
+            res = _chunk_result(f, k, plan, source)
+            if isinstance(res, str):
+                return res
             results[k] = res
             done += len(res.frames)
             if progress is not None:
@@ -268,9 +281,11 @@ def _run_chunks(client, tracker: FrameTracker, plan: ChunkPlan, source, video_op
         if res.state_start != prev.state_end:
             # the run-in did not reach the serial run's state: track the chunk again from where the
             # previous one ended, without a run-in
-            res = client.submit(_track_chunk, k, prev.tracker, source, video_options, index_f, plan.start[k],
-                                plan.start[k], plan.stop[k], image_shape, key=f"optivib-repair-{k}-{tag}",
-                                pure=False).result()
+            res = _chunk_result(client.submit(_track_chunk, prev.tracker, source, video_options, index_f,
+                                              plan.start[k], plan.start[k], plan.stop[k], image_shape,
+                                              key=f"optivib-repair-{k}-{tag}", pure=False), k, plan, source)
+            if isinstance(res, str):
+                return res
             repaired.append(k)
             log.info("%s: chunk %d tracked again from the end of chunk %d (its run-in ended in another state)",
                      source, k, k - 1)
