@@ -57,7 +57,7 @@ def _rows(path):
         return {r["recording"]: r for r in csv.DictReader(f)}
 
 
-def test_a_campaign_gives_one_folder_per_recording_and_a_summary(campaign, tmp_path, capsys):
+def test_a_campaign_gives_one_folder_per_recording_and_a_summary(campaign, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     code = main(["-q", "batch", str(campaign / "m.yaml"), "-o", str(out)])
     err = capsys.readouterr().err
@@ -82,13 +82,27 @@ def test_a_campaign_gives_one_folder_per_recording_and_a_summary(campaign, tmp_p
     assert tuple(table) == SUMMARY_COLUMNS and table["recording"] == list(rows)
     assert table["peak1_hz"][0] == pytest.approx(float(rows["a"]["peak1_hz"]), rel=1e-9)
 
-    # a rerun redoes only what is not complete: the failed recording
+    # a rerun redoes only what is not complete: the failed recording; and it reads no complete recording's
+    # bytes again, their files' names, sizes and times being those batch.json recorded (the broken file
+    # left no folder, so no record)
+    import optivib.scaleout._batch as batch_module
+
     before = {n: (out / n / "points.csv").stat().st_mtime_ns for n in ("a", "b", "third", "d")}
     recs = read_manifest(campaign / "m.yaml")
-    res = run_batch(recs, out)
+    hashed = []
+    with monkeypatch.context() as m:
+        m.setattr(batch_module, "input_sha256", lambda source, real=batch_module.input_sha256:
+                  hashed.append(Path(source).name) or real(source))
+        res = run_batch(recs, out)
+    assert hashed == ["broken.mkv"]
     assert (res.n_done, res.n_skipped, res.n_failed) == (1, 4, 1)
     assert before == {n: (out / n / "points.csv").stat().st_mtime_ns for n in before}
     assert _rows(out / "summary.csv") == rows | {"broken": _rows(out / "summary.csv")["broken"]}
+    # a file touched but unchanged is hashed again, found the same, and not redone
+    st = os.stat(rows["a"]["input"])
+    os.utime(rows["a"]["input"], ns=(st.st_atime_ns, st.st_mtime_ns + 10 ** 9))
+    res = run_batch(recs, out)
+    assert (res.n_done, res.n_skipped) == (1, 4) and res.rows[0]["status"] == "ok"
 
     # changed settings make a recording incomplete again
     changed = [r if r.name != "a" else type(r)(r.name, r.source, r.config.updated({"input": {"stop": 120}}), r.spectrum)

@@ -20,6 +20,8 @@ checked before anything starts (:func:`read_manifest`).
 A recording is complete when its folder holds ``batch.json`` (written last, atomically) with the
 SHA-256 of its input and of its settings: a rerun skips it if both are unchanged, and redoes it
 otherwise, so a batch killed at any moment loses nothing and redoes only the recording it was in.
+A rerun reads the bytes of a recording again only when its files' names, sizes or modification times
+differ from those ``batch.json`` recorded (:func:`input_fingerprint`).
 A recording that fails is recorded with its one-line error and does not stop the others.
 """
 
@@ -216,11 +218,26 @@ def _config(default: dict | None, own: dict | None, base: Path, where: str) -> M
     return cfg.validate()
 
 
+def _input_files(source: str) -> list[str]:
+    return [source] if os.path.isfile(source) else sorted(os.path.join(d, f) for d, _, fs in os.walk(source)
+                                                          for f in fs)
+
+
+def input_fingerprint(source: str) -> str:
+    """SHA-256 of a recording's file names, sizes and modification times (ns): a rerun whose recording
+    shows the fingerprint of its complete earlier run takes that run's :func:`input_sha256` instead of
+    reading the bytes again (as make and rsync decide what changed)."""
+    h = hashlib.sha256()
+    for f in _input_files(source):
+        st = os.stat(f)
+        h.update(f"{os.path.relpath(f, source)}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+    return h.hexdigest()
+
+
 def input_sha256(source: str) -> str:
     """SHA-256 of a recording's bytes (a folder: of its files' names and bytes, in order)."""
     h = hashlib.sha256()
-    files = [source] if os.path.isfile(source) else sorted(
-        os.path.join(d, f) for d, _, fs in os.walk(source) for f in fs)
+    files = _input_files(source)
     for f in files:
         if len(files) > 1:
             h.update(os.path.relpath(f, source).encode() + b"\0")
@@ -248,9 +265,10 @@ def _row(rec: Recording, **values) -> dict:
     return row
 
 
-def run_one(rec: Recording, outdir: str, input_hash: str) -> dict:
+def run_one(rec: Recording, outdir: str, input_hash: str, fingerprint: str | None = None) -> dict:
     """Track one recording into ``outdir`` and return its summary row; a failure is the row's
-    ``status`` and ``error`` (never raised).  ``batch.json`` is removed first and written last."""
+    ``status`` and ``error`` (never raised).  ``batch.json`` is removed first and written last, with
+    the input's :func:`input_fingerprint` besides the row."""
     from ..io import atomic_write
     from ..measure import measure_video
 
@@ -273,7 +291,7 @@ def run_one(rec: Recording, outdir: str, input_hash: str) -> dict:
     row["elapsed_s"] = time.perf_counter() - t0
     if out.is_dir():
         with atomic_write(marker) as f:
-            json.dump(row, f, indent=1, default=str)
+            json.dump({**row, "input_fingerprint": fingerprint}, f, indent=1, default=str)
     return row
 
 
@@ -331,15 +349,18 @@ def run_batch(recordings: list[Recording], outroot: str | os.PathLike, *, cluste
 
     root = ensure_output_dir(outroot)
     rows: dict[str, dict] = {}
-    todo: list[tuple[Recording, str]] = []
+    todo: list[tuple[Recording, str, str]] = []
     for rec in recordings:
-        h = input_sha256(rec.source)
-        prev = _complete(root / rec.name, h, rec.settings_sha256)
+        fp = input_fingerprint(rec.source)
+        earlier = _earlier_run(root / rec.name)
+        same_files = earlier is not None and earlier.get("input_fingerprint") == fp
+        h = earlier["input_sha256"] if same_files and earlier.get("input_sha256") else input_sha256(rec.source)
+        prev = _complete(earlier, root / rec.name, h, rec.settings_sha256)
         if prev is not None:
             rows[rec.name] = prev
         else:
             rows[rec.name] = _row(rec, status="pending", input_sha256=h)
-            todo.append((rec, h))
+            todo.append((rec, h, fp))
     n_skipped = len(recordings) - len(todo)
     files = {"csv": root / "summary.csv", "parquet": root / "summary.parquet"}
     order = [r.name for r in recordings]
@@ -368,15 +389,15 @@ def run_batch(recordings: list[Recording], outroot: str | os.PathLike, *, cluste
 
 
 def _run_serial(todo, root):
-    for rec, h in todo:
-        yield run_one(rec, str(root / rec.name), h)
+    for rec, h, fp in todo:
+        yield run_one(rec, str(root / rec.name), h, fp)
 
 
 def _run_on_cluster(client, todo, root):
     from distributed import as_completed
 
-    futures = {client.submit(run_one, rec, str(root / rec.name), h, key=f"optivib-batch-{rec.name}-{h[:8]}",
-                             pure=False): rec for rec, h in todo}
+    futures = {client.submit(run_one, rec, str(root / rec.name), h, fp, key=f"optivib-batch-{rec.name}-{h[:8]}",
+                             pure=False): rec for rec, h, fp in todo}
     try:
         for f in as_completed(list(futures), loop=client.loop):
             rec = futures[f]
@@ -390,13 +411,19 @@ def _run_on_cluster(client, todo, root):
             f.cancel()
 
 
-def _complete(folder: Path, input_hash: str, settings_hash: str) -> dict | None:
-    """The summary row of a complete earlier run of this recording with the same input and settings."""
+def _earlier_run(folder: Path) -> dict | None:
+    """The ``batch.json`` of an earlier run of a recording, or None."""
     try:
         row = json.loads((folder / "batch.json").read_text())
     except (OSError, ValueError):
         return None
-    if (isinstance(row, dict) and row.get("status") in ("ok", "incomplete") and row.get("input_sha256") == input_hash
+    return row if isinstance(row, dict) else None
+
+
+def _complete(row: dict | None, folder: Path, input_hash: str, settings_hash: str) -> dict | None:
+    """The summary row of a complete earlier run (``row``, its ``batch.json``) of this recording with the
+    same input and settings."""
+    if (row is not None and row.get("status") in ("ok", "incomplete") and row.get("input_sha256") == input_hash
             and row.get("settings_sha256") == settings_hash and (folder / "run.json").is_file()):
         return {c: row.get(c) for c in SUMMARY_COLUMNS}
     return None
