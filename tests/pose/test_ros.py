@@ -269,3 +269,35 @@ def test_optivib_kinematics_reads_joint_states_from_a_bag(tmp_path, capsys):
     assert main(["kinematics", f"{bag}#/joint_states", "--model", "crane-6dof", "-o", str(out)]) == 1
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "rotation" in err and "crane-6dof" in err, err
+
+
+def test_repeated_stamps_follow_the_files_policy(tmp_path, caplog):
+    """As in the trajectory files: a message repeating another's stamp and pose is dropped with a warning;
+    the same stamp with another pose is an error naming both messages (their order in the bag)."""
+    import logging
+
+    m = _Msgs(Stores.ROS1_NOETIC)
+    T = m.T
+
+    def bag_with(extra_pose):
+        msgs = []
+        for k in range(N):
+            t, p, q = _truth(k)
+            msgs.append((t, p, q))
+            if k == 10:
+                msgs.append((t, p if extra_pose is None else extra_pose, q))
+        path = tmp_path / f"dup{'' if extra_pose is None else '-other'}.bag"
+        with Writer1(path) as w:
+            c = w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=m.ts)
+            for i, (t, p, q) in enumerate(msgs):
+                msg = T["geometry_msgs/msg/PoseStamped"](header=m.header(t, "map"), pose=m.pose(p, q))
+                w.write(c, int(round((t + 0.01) * 1e9)) + i, m.ser(msg, "geometry_msgs/msg/PoseStamped"))
+        return path
+
+    with caplog.at_level(logging.WARNING):
+        tr = read_trajectory(f"{bag_with(None)}#/pose")
+    assert tr.n == N and "1 message repeating another's stamp and pose dropped" in caplog.text
+    np.testing.assert_allclose(tr.position_m, [_truth(k)[1] for k in range(N)], atol=1e-12)
+    with pytest.raises(OptivibError, match=r"#/pose: messages 11 and 12 have the same header stamp .* and different "
+                                           r"poses; expected one pose per time$"):
+        read_trajectory(f"{bag_with(np.array([9.0, 9.0, 9.0]))}#/pose")

@@ -78,14 +78,23 @@ def read_ros_trajectory(path, topic: str, *, chain: str | None = None, name: str
         raise OptivibError(f"{path}#{topic}: no messages")
     t = np.array([stamp_s(m, tr) for tr, m in msgs])
     poses = [_pose_of(msgtype, m) for _, m in msgs]
-    o = np.argsort(t, kind="stable")
-    dup = np.r_[False, np.diff(t[o]) <= 0]
-    if dup.any():
-        log.warning("%s#%s: %d message%s repeating the previous header stamp dropped", path, topic, dup.sum(),
-                    "s" if dup.sum() > 1 else "")
-        o = o[~dup]
-    p = np.array([x[0] for x in poses], float)[o]
-    q = np.array([x[1] for x in poses], float)[o]
+    o = np.argsort(t, kind="stable")  # a bag holds the messages as they arrived: sorted by their stamps
+    p_all = np.array([x[0] for x in poses], float)
+    q_all = np.array([x[1] for x in poses], float)
+    # the files' policy (read_trajectory): a message repeating another's stamp and pose is dropped with a
+    # warning; the same stamp with another pose is an error naming both messages
+    same_t = np.flatnonzero(np.diff(t[o]) == 0)
+    if same_t.size:
+        a, b = o[same_t], o[same_t + 1]
+        other = ~(np.all(p_all[a] == p_all[b], axis=1) & np.all(q_all[a] == q_all[b], axis=1))
+        if other.any():
+            i, j = sorted((int(a[other][0]), int(b[other][0])))
+            raise OptivibError(f"{path}#{topic}: messages {i + 1} and {j + 1} have the same header stamp "
+                               f"{t[i]:.9f} s and different poses; expected one pose per time")
+        log.warning("%s#%s: %d message%s repeating another's stamp and pose dropped", path, topic, same_t.size,
+                    "s" if same_t.size > 1 else "")
+        o = np.delete(o, same_t + 1)
+    p, q = p_all[o], q_all[o]
     covs = [x[2] for x in poses]
     cov = None
     if covs[0] is not None:
