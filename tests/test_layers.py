@@ -10,18 +10,24 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "optivib"
 MAY_IMPORT_SYNTH = ("synth/", "evaluate/", "report/_demo")
 
 
-def _imports(path: Path) -> set[str]:
-    """Absolute module names ``path`` imports (relative imports resolved against its package)."""
+def _import_statements(path: Path):
+    """``(module, names)`` of every import in ``path``, at any depth: ``import m`` gives ``(m, ())``,
+    ``from m import a, b`` gives ``(m, ("a", "b"))`` with relative modules resolved against its package."""
     pkg = ["optivib", *path.relative_to(SRC).with_suffix("").parts[:-1]]
-    out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
+            yield from ((a.name, ()) for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             base = pkg[: len(pkg) - node.level + 1] if node.level else []
-            mod = ".".join([*base, node.module] if node.module else base)
-            out.add(mod)
-            out.update(f"{mod}.{a.name}" for a in node.names)
+            yield ".".join([*base, node.module] if node.module else base), tuple(a.name for a in node.names)
+
+
+def _imports(path: Path) -> set[str]:
+    """Absolute module names ``path`` imports (relative imports resolved against its package)."""
+    out = set()
+    for mod, names in _import_statements(path):
+        out.add(mod)
+        out.update(f"{mod}.{a}" for a in names)
     return out
 
 
@@ -80,16 +86,10 @@ def _module_graph() -> dict[str, set[str]]:
     files = {name(p): p for p in SRC.rglob("*.py")}
     graph = {}
     for mod, p in files.items():
-        pkg = ["optivib", *p.relative_to(SRC).with_suffix("").parts[:-1]]
         out = set()
-        for node in ast.walk(ast.parse(p.read_text())):
-            if isinstance(node, ast.Import):
-                out.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                base = pkg[: len(pkg) - node.level + 1] if node.level else []
-                target = ".".join([*base, node.module] if node.module else base)
-                subs = {f"{target}.{a.name}" for a in node.names} & files.keys()
-                out.update(subs or {target})
+        for target, names in _import_statements(p):
+            subs = {f"{target}.{a}" for a in names} & files.keys()
+            out.update(subs or {target})
         graph[mod] = (out & files.keys()) - {mod}
     return graph
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .._errors import OptivibError
 from ..io import IMAGE_SUFFIXES, natural_sort_key
-from ..io._atomic import check_writable, ensure_output_dir
+from ..io._atomic import check_creatable, ensure_output_dir
 
 __all__ = ["IMAGE_SUFFIXES", "check_output_file", "expand_images", "make_output_file_folder", "natural_key"]
 
@@ -99,12 +99,7 @@ def check_output_file(path: str | os.PathLike, option: str = "-o") -> Path:
     p = Path(os.path.expanduser(os.fspath(path)))
     if p.is_dir():
         raise OptivibError(f"{option} {p}: is a folder, expected a file name")
-    existing = p.absolute().parent
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise OptivibError(f"{option} {p}: cannot create output folder ({existing} is not a folder)")
-    check_writable(existing, f"{option} {p}: output folder {existing}")
+    check_creatable(p.parent, f"{option} {p}")
     return p
 
 

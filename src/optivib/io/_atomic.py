@@ -9,7 +9,8 @@ from pathlib import Path
 
 from .._errors import OptivibError
 
-__all__ = ["atomic_path", "atomic_write", "check_output_dir", "check_writable", "ensure_output_dir"]
+__all__ = ["atomic_path", "atomic_write", "check_creatable", "check_output_dir", "check_writable",
+           "ensure_output_dir"]
 
 
 def _file_mode() -> int:
@@ -54,18 +55,24 @@ def check_output_dir(path: str | os.PathLike) -> Path:
         ``path`` is a file, or its nearest existing parent is not a writable folder.
     """
     p = Path(os.path.expanduser(os.fspath(path)))
-    if p.exists():
-        if not p.is_dir():
-            raise OptivibError(f"{p}: output path exists and is not a folder")
-        check_writable(p, f"{p}: output folder")
-        return p
-    parent = p.absolute().parent
+    if p.exists() and not p.is_dir():
+        raise OptivibError(f"{p}: output path exists and is not a folder")
+    check_creatable(p, str(p))
+    return p
+
+
+def check_creatable(folder: Path, what: str) -> None:
+    """Raise ``OptivibError("<what>: ...")`` unless ``folder`` is a writable folder, or can be created as
+    one (its nearest existing parent is a writable folder); create nothing."""
+    if folder.is_dir():
+        check_writable(folder, f"{what}: output folder {folder}")
+        return
+    parent = folder.absolute()
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise OptivibError(f"{p}: cannot create output folder ({parent} is not a folder)")
-    check_writable(parent, f"{p}: cannot create output folder: {parent}")
-    return p
+        raise OptivibError(f"{what}: cannot create output folder ({parent} is not a folder)")
+    check_writable(parent, f"{what}: cannot create output folder: {parent}")
 
 
 def check_writable(folder: Path, what: str) -> None:
