@@ -147,6 +147,12 @@ def test_the_cluster_gives_the_serial_rows(client, campaign, tmp_path):
     assert [{k: v for k, v in r.items() if k not in drop} for r in serial.rows] == \
         [{k: v for k, v in r.items() if k not in drop} for r in par.rows]
     assert (tmp_path / "serial" / "a" / "targets.csv").read_bytes() == (tmp_path / "par" / "a" / "targets.csv").read_bytes()
+    # fewer recordings than workers: the recording is split across the cluster, with the same numbers
+    one = run_batch(recs[:1], tmp_path / "one", cluster=client)
+    assert {k: v for k, v in one.rows[0].items() if k not in drop} == \
+        {k: v for k, v in serial.rows[0].items() if k not in drop}
+    assert json.loads((tmp_path / "one" / "a" / "run.json").read_text())["parallel"]["mode"] == "chunks"
+    assert (tmp_path / "one" / "a" / "targets.csv").read_bytes() == (tmp_path / "serial" / "a" / "targets.csv").read_bytes()
 
 
 def test_manifest_problems_are_all_reported_before_anything_starts(campaign, tmp_path, capsys):

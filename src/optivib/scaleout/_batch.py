@@ -265,10 +265,11 @@ def _row(rec: Recording, **values) -> dict:
     return row
 
 
-def run_one(rec: Recording, outdir: str, input_hash: str, fingerprint: str | None = None) -> dict:
+def run_one(rec: Recording, outdir: str, input_hash: str, fingerprint: str | None = None, cluster=None) -> dict:
     """Track one recording into ``outdir`` and return its summary row; a failure is the row's
     ``status`` and ``error`` (never raised).  ``batch.json`` is removed first and written last, with
-    the input's :func:`input_fingerprint` besides the row."""
+    the input's :func:`input_fingerprint` besides the row.  ``cluster``: split the recording into
+    chunks on it (:func:`optivib.measure.measure_video`'s ``cluster``)."""
     from ..io import atomic_write
     from ..measure import measure_video
 
@@ -278,7 +279,7 @@ def run_one(rec: Recording, outdir: str, input_hash: str, fingerprint: str | Non
         marker.unlink()
     t0 = time.perf_counter()
     try:
-        res = measure_video(rec.source, out, rec.config)
+        res = measure_video(rec.source, out, rec.config, cluster=cluster)
         row = _row(rec, status="ok" if res.run_info["complete"] else "incomplete", input_sha256=input_hash,
                    **_summary(res, rec.spectrum))
         if not res.run_info["complete"]:
@@ -394,7 +395,16 @@ def _run_serial(todo, root):
 
 
 def _run_on_cluster(client, todo, root):
+    """One task per recording; with fewer recordings than workers, each recording in turn split into
+    chunks across the cluster instead (as ``optivib track --workers``), so no worker idles."""
     from distributed import as_completed
+
+    from ._cluster import n_workers
+
+    if len(todo) < n_workers(client):
+        for rec, h, fp in todo:
+            yield run_one(rec, str(root / rec.name), h, fp, cluster=client)
+        return
 
     futures = {client.submit(run_one, rec, str(root / rec.name), h, fp, key=f"optivib-batch-{rec.name}-{h[:8]}",
                              pure=False): rec for rec, h, fp in todo}
