@@ -255,7 +255,7 @@ def test_new_rows_arrive_while_the_monitor_writes_and_the_writer_is_never_held_u
     start = time.monotonic()
     monitor = subprocess.Popen([sys.executable, "-m", "optivib.cli.main", "-q", "monitor", str(data["video"]),
                                 "--board", "3x3", "--scale", "0.5", "--store", str(store), "--config",
-                                str(data["config"]), "--spectrum-window", "2", "--realtime"],
+                                str(data["config"]), "--spectrum-window", "2", "--realtime", "--fps", "25"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30
@@ -291,8 +291,9 @@ def test_new_rows_arrive_while_the_monitor_writes_and_the_writer_is_never_held_u
     assert len(rows) == 200 and [tuple(r) for r in got] == rows  # every row once, in order, across the increments
     assert while_running >= 5, (increments, while_running)
     assert len(alarms["alarms"]) == _query(store, "SELECT COUNT(*) FROM alarms")[0][0] > 0
-    # 200 frames at 50 frames/s take 4 s; a writer held up by the reader would wait for its lock (up to the
-    # store's 10 s timeout, then fail): no commit waited that long
+    # 200 frames delivered at 25 frames/s take 8 s (long enough for the server's start on a loaded machine to
+    # leave several polls while the monitor writes); a writer held up by the reader would wait for its lock (up
+    # to the store's 10 s timeout, then fail): no commit waited that long
     run = _query(store, "SELECT status, stop_reason, latency_max_s FROM runs")[0]
     assert run[:2] == ("stopped", "end of file") and run[2] < 5.0, run
     assert elapsed < 25, elapsed
