@@ -65,7 +65,7 @@ def check_creatable(folder: Path, what: str) -> None:
     """Raise ``OptivibError("<what>: ...")`` unless ``folder`` is a writable folder, or can be created as
     one (its nearest existing parent is a writable folder); create nothing."""
     if folder.is_dir():
-        check_writable(folder, f"{what}: output folder {folder}")
+        check_writable(folder, f"{what}: output folder" + ("" if what == str(folder) else f" {folder}"))
         return
     parent = folder.absolute()
     while not parent.exists():
