@@ -46,9 +46,8 @@ def _open(path: Path):
 
 
 def ros_messages(path, topic: str, types, *, optional: tuple[str, ...] = ()):
-    """``(msgtype, [(receive time ns, message), ...])`` of ``topic`` in the bag at ``path``; with
-    ``optional`` topics, read in the same pass, a third item: ``{topic: [(receive time ns, message), ...]}``
-    for each of them (empty when the bag has none).
+    """``(msgtype, [(receive time ns, message), ...], {other: [...]})``: the messages of ``topic`` in the bag
+    at ``path``, and in the same pass those of each ``optional`` topic (an empty list when the bag has none).
 
     Raises
     ------
@@ -70,7 +69,7 @@ def ros_messages(path, topic: str, types, *, optional: tuple[str, ...] = ()):
         msgs, others = [], {t: [] for t in optional if t != topic}
         for c, t, raw in reader.messages(connections=conns + extra):
             (msgs if c.topic == topic else others[c.topic]).append((t, reader.deserialize(raw, c.msgtype)))
-        return (msgtype, msgs, others) if optional else (msgtype, msgs)
+        return msgtype, msgs, others
     finally:
         reader.close()
 

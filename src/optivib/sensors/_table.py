@@ -599,7 +599,7 @@ class _RosColumns(_Columns):
         self.path = Path(spec)
         if chain:
             raise OptivibError(f"{spec}:{chain}: a chain is only for TF topics")
-        msgtype, msgs = ros_messages(bag, topic, ("sensor_msgs/msg/Imu", "sensor_msgs/msg/JointState"))
+        msgtype, msgs, _ = ros_messages(bag, topic, ("sensor_msgs/msg/Imu", "sensor_msgs/msg/JointState"))
         if not msgs:
             raise OptivibError(f"{spec}: no messages")
         t = np.array([stamp_s(m, tr) for tr, m in msgs])
