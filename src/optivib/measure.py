@@ -72,9 +72,10 @@ def measure_video(source, outdir, config: MeasureConfig | None = None, *,
         Anything :func:`optivib.io.open_video` accepts, or an already opened
         iterable of frames (e.g. :meth:`optivib.synth.Scene.frames` wrapped).
     outdir : path
-        Output folder (created when the results are written: a run that fails creates nothing).  Every file is written atomically; ``run.json``
-        is written last, says whether the input was complete and records the
-        effective ``config`` (which ``optivib track --config run.json`` takes back).
+        Output folder (created when the results are written: a run that fails creates nothing).
+        Every file is written atomically; ``run.json`` is written last, says whether the input was
+        complete and records the effective ``config`` (which ``optivib track --config run.json``
+        takes back).
     config : MeasureConfig, optional
         What to track and how to scale it (:mod:`optivib.config`); default: a
         checkerboard, which needs ``target.board``.  Checked with
@@ -151,8 +152,8 @@ def _open_source(source, config: MeasureConfig, camera):
                            prefetch=4, decoder_threads=decoder_threads_beside_tracking())
     name = str(getattr(video, "path", source))
     if camera is not None and hasattr(video, "image_shape") and tuple(video.image_shape) != tuple(camera.image_shape):
-        raise OptivibError(f"{config.scale.camera}: camera calibrated for {camera.image_shape[1]}x{camera.image_shape[0]} "
-                           f"images, video is {video.image_shape[1]}x{video.image_shape[0]}")
+        raise OptivibError(f"{config.scale.camera}: camera calibrated for {camera.image_shape[1]}x"
+                           f"{camera.image_shape[0]} images, video is {video.image_shape[1]}x{video.image_shape[0]}")
     lossy = is_lossy(getattr(video, "codec", ""), getattr(video, "codec_profile", ""))
     if lossy:
         log.warning("%s: %s video is lossy; the per-frame sigma covers image noise only, and the compression "

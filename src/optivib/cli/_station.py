@@ -117,9 +117,9 @@ def record(ctx, address, duration, rate, distance_every, no_distance, edm_wait, 
                     i.firmware_version, i.geocom_version)
         try:
             with _sigint_sets(stop):
-                summary = record_station(st, make_output_file_folder(out), duration_s=duration, stop_event=stop, angle_rate_hz=rate,
-                                         distance_every_s=distance_every, distance_at_start=not no_distance,
-                                         edm_wait_s=edm_wait, progress=bar)
+                summary = record_station(st, make_output_file_folder(out), duration_s=duration, stop_event=stop,
+                                         angle_rate_hz=rate, distance_every_s=distance_every,
+                                         distance_at_start=not no_distance, edm_wait_s=edm_wait, progress=bar)
         finally:
             bar.close()
     from ..totalstation import load_station_log

@@ -264,7 +264,8 @@ def _curvature_corrected(t: np.ndarray, a: np.ndarray, max_gap: float = 1.5) -> 
     the first and last samples and those next to a gap wider than ``max_gap`` median spacings are kept.
 
     >>> t = np.arange(6) * 0.1
-    >>> np.allclose(_curvature_corrected(t, 2 + 3 * t + 4 * t ** 2)[1:-1], 2 + 3 * t[1:-1] + 4 * t[1:-1] ** 2 - 0.01 * 8 / 12)
+    >>> a = 2 + 3 * t + 4 * t ** 2  # a'' = 8, h = 0.1: each inner sample lowered by 0.01 * 8 / 12
+    >>> np.allclose(_curvature_corrected(t, a)[1:-1], a[1:-1] - 0.01 * 8 / 12)
     True
     """
     out = np.array(a, dtype=float)

@@ -692,7 +692,8 @@ def read_euroc(path, *, name: str | None = None, frame: str = "world") -> Trajec
         raise OptivibError(f"{path}: no poses found (a header only?)")
     # ns since the epoch, exactly; as float64 s: ~0.2 us steps, far below any pose rate
     _, t = ns_stamps_s([f[0] for f in fields], lambda k, c: f"{path}: line {lines[k]}, column 1 (timestamp [ns])")
-    rows = [[_num(f[j], path, i, j + 1, head[j]) for j in (*pc, *(qc if has_q else ()))] for f, i in zip(fields, lines)]
+    cols = (*pc, *(qc if has_q else ()))
+    rows = [[_num(f[j], path, i, j + 1, head[j]) for j in cols] for f, i in zip(fields, lines)]
     a = np.array(rows, float)
     q = a[:, 3:7] if has_q else np.tile([0.0, 0.0, 0.0, 1.0], (a.shape[0], 1))
     valid = None if has_q else np.zeros(a.shape[0], bool)

@@ -114,7 +114,7 @@ def _sidecar(station, out: Path, utc0, t0: float, t_end: float, *, angle_rate_hz
              stopped_by, error) -> dict:
     """The ``station.json`` record of a recording by :func:`record_station`."""
     info = getattr(station, "info", None)
-    meta = {
+    return {
         "format": "optivib-station-log",
         "format_version": 1,
         "csv": out.name,
@@ -148,7 +148,6 @@ def _sidecar(station, out: Path, utc0, t0: float, t_end: float, *, angle_rate_hz
                   "slope_distance_m": "m", "rc": "GeoCOM return code", "valid": "1 if rc == 0"},
         "versions": _versions(),
     }
-    return meta
 
 
 def record_station(station, out_csv, *, duration_s: float | None = None, stop_event: threading.Event | None = None,

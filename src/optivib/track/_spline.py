@@ -163,8 +163,9 @@ def sample_windows(C: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[i
         A window's values are the same bits whichever windows are sampled with it and however many
         threads the BLAS library runs: the sums run in one fixed order (a compiled loop,
         :func:`optivib.track._gn.sample_batch`, not the matrix products, which take another order
-        for a single window and split the work among threads).  What a cache of the template's Jacobians needs, so that its
-        entries do not depend on when, with what, or on which machine's thread settings they were computed.
+        for a single window and split the work among threads).  What a cache of the template's
+        Jacobians needs, so that its entries do not depend on when, with what, or on which machine's
+        thread settings they were computed.
 
     Returns
     -------
