@@ -1,5 +1,6 @@
-"""The documentation site builds strictly (every page, link, API and CLI page; a warning fails it), and the
-README points only at pages that exist."""
+"""The documentation site builds strictly (every page, link, API and CLI page; a warning fails it), the
+README points only at pages that exist, every command the pages show parses, and their runnable examples
+print what the pages show."""
 
 from __future__ import annotations
 
@@ -39,6 +40,14 @@ def test_the_readme_is_short_and_its_links_exist():
 
 
 # ---------------------------------------------------------------------------------- documented commands
+def _continued(lines: list[str], i: int, line: str) -> tuple[str, int]:
+    """``line`` joined with the lines after it (from index ``i``) while it ends in ``\\``; the next index."""
+    while line.rstrip().endswith("\\") and i < len(lines):
+        line = line.rstrip()[:-1] + " " + lines[i].strip()
+        i += 1
+    return line, i
+
+
 _PLACEHOLDER = re.compile(r"\[|\]|\||\.\.\.|…|^[A-Z][A-Z0-9_.]*$|=[A-Z][A-Z0-9_]*$")
 
 
@@ -62,9 +71,7 @@ def documented_commands() -> list[tuple[str, list[str]]]:
                 continue
             if not (fenced or line.startswith("    ")):
                 continue
-            while line.rstrip().endswith("\\") and i < len(lines):
-                line = line.rstrip()[:-1] + " " + lines[i].strip()
-                i += 1
+            line, i = _continued(lines, i, line)
             lexer = shlex.shlex(line.strip().removeprefix("$ "), posix=True, punctuation_chars=";&|")
             lexer.whitespace_split = True
             lexer.commenters = "#"
@@ -130,7 +137,7 @@ def test_documented_commands_parse():
     """Every command the README and the docs show runs past click's parser (issue 16: documented commands
     checked by a test): a renamed option, a removed command or a wrong choice in a page fails here."""
     commands = documented_commands()
-    assert len(commands) > 40  # the extraction finds the pages' commands (57 today)
+    assert len(commands) > 40  # the extraction finds the pages' commands (63 today)
     failures = []
     for where, tokens in commands:
         try:
@@ -142,8 +149,8 @@ def test_documented_commands_parse():
 
 def test_the_command_check_can_fail():
     for bad, why in [(["trak", "v.mp4"], "no command"), (["track", "v.mp4", "--bord", "3x3"], "No such option"),
-                     (["spectrum", "t.csv", "--window", "triangle"], "window"), (["plan", "--distance", "x"], "distance"),
-                     (["report"], "missing"), (["plan", "[--nois 2]"], "no option --nois"),
+                     (["spectrum", "t.csv", "--window", "triangle"], "window"),
+                     (["plan", "--distance", "x"], "distance"), (["report"], "missing"), (["plan", "[--nois 2]"], "no option --nois"),
                      (["station", "recrd"], "no command"), (["report", "a", "b"], "unexpected")]:
         with pytest.raises(AssertionError, match=why):
             _check_command(bad)
@@ -162,10 +169,7 @@ def documented_sessions() -> list[tuple[str, str, str]]:
             if not line.startswith("    $ optivib "):
                 continue
             where = f"{md.relative_to(ROOT)}:{i}"
-            command = line[6:]
-            while command.rstrip().endswith("\\") and i < len(lines):
-                command = command.rstrip()[:-1] + " " + lines[i].strip()
-                i += 1
+            command, i = _continued(lines, i, line[6:])
             want = []
             while i < len(lines) and lines[i].startswith("    ") and not lines[i].startswith("    $ "):
                 want.append(lines[i][4:])
