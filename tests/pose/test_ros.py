@@ -263,8 +263,10 @@ def test_optivib_kinematics_reads_joint_states_from_a_bag(tmp_path, capsys):
     assert main(["-q", "kinematics", f"{bag}#/joint_states", "--model", "concrete-pump", "-o", str(out)]) == 0, \
         capsys.readouterr().err
     rows = np.genfromtxt(out, delimiter=",", names=True)
-    np.testing.assert_allclose(rows["X_mm"], chain.fk(q).position_m[:, 0] * 1e3, atol=1e-6)
-    np.testing.assert_allclose(rows["Z_mm"], chain.fk(q).position_m[:, 2] * 1e3, atol=1e-6)
+    tcp_mm = chain.fk(q).position_m * 1e3  # the same angles through the chain itself
+    # the CSV holds 12 significant digits (1e-7 mm on a 30 m boom): nothing else may differ
+    np.testing.assert_allclose(rows["X_mm"], tcp_mm[:, 0], atol=1e-6)
+    np.testing.assert_allclose(rows["Z_mm"], tcp_mm[:, 2], atol=1e-6)
     np.testing.assert_allclose(np.diff(rows["t_s"]), 0.01, atol=1e-6)
     assert main(["kinematics", f"{bag}#/joint_states", "--model", "crane-6dof", "-o", str(out)]) == 1
     err = capsys.readouterr().err.strip()
