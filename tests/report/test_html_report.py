@@ -72,3 +72,15 @@ def test_bad_run_folders_are_one_line_errors(case, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 1 and len(err.splitlines()) == 1 and needle in err
     assert not (d / "report.html").exists()
+
+
+def test_output_file_folder_created_like_every_command_does(run_dir, tmp_path, capsys):
+    out = tmp_path / "sent" / "boom.html"  # a folder that does not exist yet (issue 16: every command creates it)
+    assert main(["-q", "report", str(run_dir), "-o", str(out)]) == 0, capsys.readouterr().err
+    images = re.compile(r'src="data:image/png;base64,[^"]+"')  # the page's time stamp aside, the same page
+    assert images.findall(out.read_text(encoding="utf-8")) == \
+        images.findall((run_dir / "report.html").read_text(encoding="utf-8"))
+    (tmp_path / "a_file").write_text("")
+    code = main(["report", str(run_dir), "-o", str(tmp_path / "a_file" / "r.html")])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1 and "cannot create output folder" in err

@@ -23,7 +23,8 @@ def report(ctx, run_dir, output):
       optivib report run -o boom-test-12.html
     """
     from ..report import write_report
+    from .options import check_output_file
 
-    out = write_report(run_dir, output)
+    out = write_report(run_dir, None if output is None else check_output_file(output))
     if not (ctx.obj or {}).get("quiet", 0):
         click.echo(f"wrote {out}")

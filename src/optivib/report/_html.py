@@ -39,7 +39,8 @@ code{background:#f6f8fa;padding:0 .25em}.meta{color:#57606a}
 
 
 def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = None) -> Path:
-    """Write the HTML report of the run in ``run_dir`` to ``output`` (default ``run_dir/report.html``).
+    """Write the HTML report of the run in ``run_dir`` to ``output`` (default ``run_dir/report.html``; its
+    folder is created, when the page is written).
 
     Raises
     ------
@@ -47,7 +48,7 @@ def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = 
         ``run_dir`` holds no readable ``run.json`` or ``targets.csv`` of ``optivib track``, or the
         output cannot be written.
     """
-    from ..io import atomic_write
+    from ..io import atomic_write, ensure_output_dir
 
     run_dir = Path(run_dir)
     run = _read_run(run_dir)
@@ -63,6 +64,7 @@ def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = 
            f"<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\"><title>"
            f"{_e('optivib report: ' + Path(str(run['input'].get('source', run_dir))).name)}</title>"
            f"<style>{_CSS}</style></head><body>\n" + "\n".join(parts) + "\n</body></html>\n")
+    ensure_output_dir(out.parent)
     with atomic_write(out) as f:
         f.write(doc)
     return out
