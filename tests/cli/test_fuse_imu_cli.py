@@ -195,6 +195,7 @@ def _one_line_error(err: str) -> str:
     ({"--initial-bias": "rest"}, "--initial-bias 'rest': expected a number in m/s^2 or 'mean'"),
     ({"--offset": "1000"}, "check the time offset"),
     ({"-o": "fused.json"}, "-o fused.json: expected a .csv file name"),
+    ({"-o": "/dev/null/fused.csv"}, "cannot create output folder (/dev/null is not a folder)"),
 ])
 def test_errors(files, tmp_path, capsys, monkeypatch, change, match):
     monkeypatch.chdir(tmp_path)

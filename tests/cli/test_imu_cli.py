@@ -195,6 +195,20 @@ def test_errors_exit_1_with_one_line_and_write_nothing(imu_csv, tmp_path, capsys
     assert not (tmp_path / "res").exists()
 
 
+def test_output_folder_that_cannot_be_created_fails_before_the_work(imu_csv, tmp_path, capsys, monkeypatch):
+    import optivib.sensors as sensors
+
+    monkeypatch.setattr(sensors, "read_sensor_table", lambda *a, **k: pytest.fail("read before the output check"))
+    (tmp_path / "a_file").write_text("")
+    for option in ("-o", "--plot"):
+        paths = {"-o": tmp_path / "ok.csv", "--plot": tmp_path / "ok.png"}
+        paths[option] = tmp_path / "a_file" / ("vib.csv" if option == "-o" else "vib.png")
+        rc = main(["imu", str(imu_csv), "--axis", "az", "--band", "0.5", "40", "-o", str(paths["-o"]),
+                   "--plot", str(paths["--plot"])])
+        line = _one_line_error(capsys.readouterr().err)
+        assert rc == 1 and line.startswith(f"optivib imu: error: {option} ") and "cannot create output folder" in line
+
+
 def test_orientation_that_does_not_cover_the_record_is_an_error(imu_csv, tmp_path, capsys):
     tcp = tmp_path / "tcp.csv"
     tcp.write_text("t_s,qx,qy,qz,qw\n" + "\n".join(f"{0.5 * i:.1f},0,0,0,1" for i in range(20)) + "\n")  # to 9.5 s

@@ -15,6 +15,7 @@ import click
 import numpy as np
 
 from .._errors import OptivibError
+from .options import check_output_file, make_output_file_folder
 
 logger = logging.getLogger(__name__)
 
@@ -122,10 +123,10 @@ def fuse_imu(imu_csv, axis, vision_csv, column, sigma_column, target, offset_s, 
           --target tip --offset 0.012 -o fused.csv
     """
     from ..fusion import fuse_imu_vision
-    from ..io import atomic_write, ensure_output_dir
+    from ..io import atomic_write
     from ..sensors import read_sensor_table
 
-    out_csv = Path(output)
+    out_csv = check_output_file(output)
     if out_csv.suffix.lower() == ".json":
         raise OptivibError(f"-o {output}: expected a .csv file name (the .json sidecar is written next to it)")
     out_json = out_csv.with_suffix(".json")
@@ -139,7 +140,7 @@ def fuse_imu(imu_csv, axis, vision_csv, column, sigma_column, target, offset_s, 
                           accel_noise_m_s2=accel_noise_m_s2, bias_random_walk_m_s3=bias_walk_m_s3,
                           smoother=not no_smoother, initial_bias_m_s2=initial_bias)
 
-    ensure_output_dir(out_csv.parent if str(out_csv.parent) else ".")
+    make_output_file_folder(out_csv)
     record = _run_record(imu_csv, axis, vision_csv, vis, offset_s, accel_unit, sign, table, res)
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(atomic_write(out_csv))

@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 
 from .._errors import OptivibError
+from .options import check_output_file, make_output_file_folder
 
 logger = logging.getLogger(__name__)
 
@@ -123,13 +124,13 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
         raise OptivibError(f"--stationary {stationary[0]:g} {stationary[1]:g}: expected T0_S < T1_S")
     if taper_s is not None and taper_s < 0:
         raise OptivibError(f"--taper {taper_s:g}: expected a length >= 0 in s")
-    out_csv = Path(output)
+    out_csv = check_output_file(output)
     if out_csv.suffix.lower() == ".json":
         raise OptivibError(f"-o {output}: expected a .csv name (the .json sidecar is written beside it)")
     out_json = out_csv.with_suffix(".json")
     plot_path, plot_fmt = None, None
     if plot is not None:
-        plot_path = Path(plot)
+        plot_path = check_output_file(plot, "--plot")
         plot_fmt = figure_format(plot_path)
         if plot_path.resolve() in (out_csv.resolve(), out_json.resolve()):
             raise OptivibError(f"--plot {plot}: the same file as an output")
@@ -180,13 +181,13 @@ def imu(imu_csv, axes, band, order, stationary, accel_unit, mount_rpy, orientati
     record = _run_record(imu_csv, table, axes, accel_unit, time_column, vib, static, mean, rotate, mount_rpy,
                          orientation_csv, world_axis, window_s, summary, out_csv, plot_path)
 
-    from ..io import atomic_path, atomic_write, ensure_output_dir
+    from ..io import atomic_path, atomic_write
     from ..io._csvfile import write_csv_table
     from ..io._tables import to_jsonable
 
-    ensure_output_dir(out_csv.parent if str(out_csv.parent) else ".")
+    make_output_file_folder(out_csv)
     if plot_path is not None:
-        ensure_output_dir(plot_path.parent if str(plot_path.parent) else ".")
+        make_output_file_folder(plot_path)
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(atomic_write(out_csv))
         write_csv_table(f, COLUMNS, (vib.t_s, vib.acc_m_s2, vib.vel_m_s, disp_mm, ok, vib.reason),
