@@ -60,6 +60,9 @@ model; goals at noise 2: RMS <= 1.5 x CRLB (1.2 x for band-limited models), std(
 0.8-1.25.  Writes ``benchmarks/bench_accuracy_psf.json``::
 
     python benchmarks/bench_accuracy.py --psf [--frames 240] [--tracker checkerboard] [--model gauss0.7]
+
+``--board-pitch 20.4``: the checkerboard with squares of 20.4 px instead of 20, whose edges spread over
+the sub-pixel phases as a real board's do (writes ``bench_accuracy_psf_board20.4.json``).
 """
 
 from __future__ import annotations
@@ -310,7 +313,8 @@ def psf_main(args) -> int:
     t_all = time.perf_counter()
     results, rows = [], []
     for tracker in trackers:
-        scene, shape = _scene(tracker, args.seed)
+        pitch = {"board_pitch_px": args.board_pitch} if tracker == "checkerboard" else {}
+        scene, shape = _scene(tracker, args.seed, args.board_pitch)
         for model in models:
             for motion in MOTIONS:
                 t0 = time.perf_counter()
@@ -318,8 +322,8 @@ def psf_main(args) -> int:
                 cells = []
                 for s in PSF_NOISE:
                     pair = [psf_case(tracker, model, motion, s, n_frames=n, seed=args.seed, clean=clean,
-                                     correct_locking=c) for c in (False, True)]
-                    results.extend(dict(c.as_dict(), corrected=k == 1) for k, c in enumerate(pair))
+                                     correct_locking=c, board_pitch_px=args.board_pitch) for c in (False, True)]
+                    results.extend(dict(c.as_dict(), corrected=k == 1, **pitch) for k, c in enumerate(pair))
                     b, a = pair
                     if s == 2.0:
                         a2 = a  # the goals are at noise 2
@@ -340,7 +344,9 @@ def psf_main(args) -> int:
     out = metadata("bench_accuracy --psf", {k: v for k, v in vars(args).items() if k != "json"})
     out.update(goals=PSF_GOAL, noise_sigmas=PSF_NOISE, elapsed_s=elapsed, results=results,
                models=[dict(vars(m)) for m in models])
-    path = args.json if args.json != BENCH_DIR / "bench_accuracy.json" else BENCH_DIR / "bench_accuracy_psf.json"
+    default = BENCH_DIR / ("bench_accuracy_psf.json" if args.board_pitch == SQUARE_PX
+                           else f"bench_accuracy_psf_board{args.board_pitch:g}.json")
+    path = args.json if args.json != BENCH_DIR / "bench_accuracy.json" else default
     write_json(path, out)
     print(f"wrote {path} ({elapsed:.0f} s)", file=sys.stderr)
     return 0
@@ -358,6 +364,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tracker", action="append", help="--psf: only this tracker (repeatable)")
     ap.add_argument("--model", action="append", help="--psf: only this image model (repeatable)")
     ap.add_argument("--frames", type=int, default=None, help="frames per recording (default 400; --psf 240)")
+    ap.add_argument("--board-pitch", type=float, default=SQUARE_PX,
+                    help="--psf: the checkerboard's square, px (default 20: every edge at one sub-pixel phase, "
+                         "the worst case; 20.4 spreads them over the pixel; writes bench_accuracy_psf_board<pitch>.json)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     ap.add_argument("--json", type=Path, default=BENCH_DIR / "bench_accuracy.json", help="output JSON")
     args = ap.parse_args(argv)

@@ -13,7 +13,7 @@ import pytest
 from optivib.evaluate._psf import crlb_px, psf_case
 from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, model_jacobian
 from optivib.track import Reason, Tracks
-from optivib.track._locking import a_priori_locking_px, correct_pixel_locking
+from optivib.track._locking import a_priori_locking_px, correct_pixel_locking, edge_phase_coherence
 
 MODELS = {m.name: m for m in IMAGE_MODELS}
 N = 240
@@ -170,6 +170,45 @@ def test_sharp_edge_on_the_pixel_grid_is_reported_with_its_bias_in_sigma(caplog)
             raw = _track("checkerboard", frames, False)[0].target_dxy_px - (off - off[0])
             # the locking was most of the error: measured 3.3 -> 1.3 mpx
             assert np.all(e.std(axis=0) < 0.5 * raw.std(axis=0)), (e.std(axis=0), raw.std(axis=0))
+
+
+def test_edge_phase_coherence_is_the_weighted_phasor_of_the_edges():
+    """Vertical steps at chosen sub-pixel phases (a smooth edge: the parabola's bias is alike for all)."""
+    from scipy.special import erf
+
+    x = np.arange(120.0)
+
+    def edges(*pos):
+        row = sum(erf((x - p) / (np.sqrt(2) * 0.9)) * (-1) ** k for k, p in enumerate(pos))
+        return np.tile(100 * row, (40, 1))
+
+    c = edge_phase_coherence(edges(20.0, 50.0, 80.0, 100.0))  # one phase
+    assert c[0] == pytest.approx(1.0, abs=1e-6) and np.isnan(c[1])  # no horizontal edge: NaN
+    assert edge_phase_coherence(edges(20.0, 50.5))[0] == pytest.approx(0.0, abs=0.02)
+    assert edge_phase_coherence(edges(20.0, 50.25))[0] == pytest.approx(np.sqrt(0.5), abs=0.03)
+    # a rendered board: every edge at one phase when the square is a whole number of pixels, spread
+    # when it is 20.4 px (the board's own 5 edges per axis then sit 0.4 px apart in phase)
+    from optivib.synth._optics import render_model
+
+    for pitch, lo, hi in ((20.0, 0.9, 1.0), (20.4, 0.0, 0.35)):
+        img = render_model(BoardScene((64.37, 63.71), square_px=pitch), MODELS["gauss0.7"], (128, 128),
+                           np.zeros((1, 2)), noise_sigma=2.0)[0]
+        c = edge_phase_coherence(img[16:112, 16:112])
+        assert np.all((c >= lo) & (c <= hi)), (pitch, c)
+
+
+def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):
+    """A small motion cannot reveal pixel locking.  On a board whose edges spread over the pixel it mostly
+    averages out, and the a-priori bound is scaled by the edges' phase coherence: sigma honest where the
+    unscaled bound made it twice too large (fill factor 50 %: honesty 0.56 / 0.63 before).  On a board with
+    every edge at one phase the locking of a camera that filtered after sampling is neither averaged out nor
+    observable, and the tracker says so."""
+    case = psf_case("checkerboard", MODELS["fill50+gauss0.5"], "small", 2.0, n_frames=N, board_pitch_px=20.4)
+    assert np.all(case.ratio <= RATIO_GOAL), case  # measured 1.34 / 1.35
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case  # measured 0.91 / 0.94
+    with caplog.at_level(logging.WARNING):
+        psf_case("checkerboard", MODELS["area+discrete0.7"], "small", 2.0, n_frames=N)
+    assert "sit at one sub-pixel phase" in caplog.text and "turn the target a few degrees" in caplog.text
 
 
 def test_renderer_is_exact_against_a_finer_grid():

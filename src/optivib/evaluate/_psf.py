@@ -63,9 +63,9 @@ def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, 
     return crlb_from_jacobian(I0, gx, gy, noise_sigma ** 2 + 1.0 / 12.0, mask)
 
 
-def _scene(tracker: str, seed: int):
+def _scene(tracker: str, seed: int, board_pitch_px: float = 20.0):
     if tracker == "checkerboard":
-        return BoardScene((64.37, 63.71)), (128, 128)
+        return BoardScene((64.37, 63.71), square_px=board_pitch_px), (128, 128)
     if tracker == "circle":
         return DiscScene(((40.37, 39.71, 10.0, -150.0),), background=200.0), (80, 80)
     if tracker == "points":
@@ -104,10 +104,13 @@ def _masks(tracker: str, tracks, shape):
 
 
 def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *, n_frames: int = 240,
-             seed: int = 0, clean: np.ndarray | None = None, correct_locking: bool = True) -> PsfCase:
+             seed: int = 0, clean: np.ndarray | None = None, correct_locking: bool = True,
+             board_pitch_px: float = 20.0) -> PsfCase:
     """Render, track and score one case (``clean``: the noise-free frames, when already rendered;
-    ``correct_locking``: remove the record's pixel-locking bias, as the trackers do by default)."""
-    scene, shape = _scene(tracker, seed)
+    ``correct_locking``: remove the record's pixel-locking bias, as the trackers do by default;
+    ``board_pitch_px``: the checkerboard's square, px - a whole number puts every edge at one sub-pixel
+    phase, the worst case; 20.4 spreads them over the pixel, as a real board's pitch does)."""
+    scene, shape = _scene(tracker, seed, board_pitch_px)
     offsets = MOTIONS[motion](n_frames, FPS_HZ)
     if clean is None:
         clean = clean_frames(scene, model, shape, offsets)

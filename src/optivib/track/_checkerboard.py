@@ -57,6 +57,7 @@ import numpy as np
 from .._errors import OptivibError
 from ..detect import find_checkerboard
 from ..detect._checkerboard import uint8_mapping
+from ._locking import ALIASING_EDGE_PX, edge_phase_coherence
 from ._pipeline import FrameTracker, run_trackers
 from ._register import PhaseCache, WindowSet, gaussian_kernel, gaussian_radius, register_windows
 from ._result import Reason, Tracks
@@ -70,7 +71,7 @@ _PAD = 4  # template pixels kept around every window for the spline support
 # fast path: a marker valid in the previous frame is registered from its prediction without the coarse LK
 # track, and kept if it moved at most this far from the prediction (well inside the fine registration's basin)
 _FAST_STEP_PX = 0.5
-_SHARPNESS_LIMIT_PX = 1.0  # total edge blur below which aliasing biases sub-pixel shifts (see _edge_sigma_px)
+_SHARPNESS_LIMIT_PX = ALIASING_EDGE_PX  # total edge blur below which aliasing biases sub-pixel shifts (see _edge_sigma_px)
 # what carries from one frame to the next is rounded to binary fractions: the start of the fine registration
 # (position 1/32 px, gain 2^-10, offset 1/16 of a grey level; far inside its basin).  A frame's result then
 # depends on the previous frames only through these rounded values, so a chunk of the recording that starts a
@@ -299,6 +300,7 @@ class _Tracker:
               & (self.pt_y0 + 2 * self.half + 1 <= self.t_shape[0] - _PAD))
         if not ok.all():
             raise OptivibError("marker too close to the image border to track its corners")
+        self.edge_phase_coherence = edge_phase_coherence(self.T)
         if prefilter_sigma_px == "auto":
             self.edge_sigma_px = _edge_sigma_px(self.T)
             self.prefilter = float(np.sqrt(max(0.0, _blur_target_px(self.edge_sigma_px) ** 2
@@ -744,6 +746,7 @@ class CheckerboardTracker(FrameTracker):
                         target_window_xywh_px=[int(tr.t_org[0]) + _PAD, int(tr.t_org[1]) + _PAD,
                                                int(tr.target_win[1]), int(tr.target_win[0])],
                         prefilter_sigma_px=tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
+                        edge_phase_coherence=[float(c) for c in tr.edge_phase_coherence],
                         reference_frame=self.reference_frame, elapsed_s=elapsed)
         return [Tracks(
             target=self.name,

@@ -71,7 +71,7 @@ from scipy.sparse.linalg import splu
 
 from ._result import Tracks
 
-__all__ = ["correct_pixel_locking", "a_priori_locking_px", "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
+__all__ = ["correct_pixel_locking", "a_priori_locking_px", "edge_phase_coherence", "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
 
 log = logging.getLogger(__name__)
 
@@ -193,6 +193,10 @@ class _AxisFit:
 _PHASES = np.linspace(0.0, 2.0, 201)
 _NOT_SIGNIFICANT = "no significant pixel locking"
 _SHARP_EDGE_PX = 0.5
+#: total edge blur (optics and pixel, as a Gaussian sigma) under which a sampled edge aliases enough to
+#: bias sub-pixel shifts (the checkerboard's anti-aliasing filter aims at it)
+ALIASING_EDGE_PX = 1.0
+_COHERENT = 0.5  # edge phase coherence above which more than half of one edge's locking survives
 
 
 def a_priori_locking_px(edge_sigma_px: float) -> float:
@@ -206,6 +210,44 @@ def a_priori_locking_px(edge_sigma_px: float) -> float:
     after sampling (a discrete kernel, demosaicing), whose edges look blurred while their bias is large.
     """
     return float(np.exp(-2.0 * np.pi ** 2 * edge_sigma_px ** 2) / np.pi)
+
+
+def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarray:
+    """How much of one edge's pixel locking survives in the estimate of a whole target, per axis (x, y).
+
+    A target's estimate weighs its edges by their gradient energy, and each edge's locking is a periodic
+    function of *its own* sub-pixel phase, so the target's bias is the single edge's bias times
+    ``|sum_e w_e exp(2 pi i p_e)| / sum_e w_e`` (first harmonic, period 1 px): 1 when every edge sits at
+    one phase (an axis-aligned board of a whole number of pixels per square, the worst case), near 0
+    when the phases spread over the pixel (a board turned a few degrees, or a pitch of 20.4 px).  A
+    geometric property of the target in the image, independent of the optics.
+
+    The edges are found in ``T`` on each line along the axis: the gradient magnitude's local maxima above
+    ``rel_threshold`` of its largest value, at the vertex of the parabola through the logarithms of the
+    maximum and its neighbours (a Gaussian peak; biased by the sampling as any sub-pixel estimate, but
+    alike for edges at one phase), each weighted by its squared gradient summed over 5 px.
+    Returns ``(2,)``; NaN for an axis without edges.
+    """
+    from scipy import ndimage
+
+    T = np.asarray(T, np.float64)
+    gy, gx = np.gradient(T)
+    out = np.full(2, np.nan)
+    for ax, g in enumerate((np.abs(gx), np.abs(gy).T)):  # lines along the axis (rows for x)
+        if g.shape[1] < 3 or g.max() <= 0:
+            continue
+        left, mid, right = g[:, :-2], g[:, 1:-1], g[:, 2:]
+        peak = (mid >= left) & (mid > right) & (mid > rel_threshold * g.max())
+        if not peak.any():
+            continue
+        # the vertex of the parabola through the logarithms (exact for a Gaussian profile of the gradient)
+        l, m, r = (np.log(np.maximum(a[peak], 1e-12 * g.max())) for a in (left, mid, right))
+        curv = l - 2.0 * m + r
+        delta = np.where(curv < 0, 0.5 * (l - r) / np.where(curv < 0, curv, -1.0), 0.0)
+        pos = np.nonzero(peak)[1] + 1.0 + np.clip(delta, -0.5, 0.5)
+        w = ndimage.uniform_filter1d(g ** 2, 5, axis=1, mode="constant")[:, 1:-1][peak]  # the edge's energy
+        out[ax] = float(np.abs(np.sum(w * np.exp(2j * np.pi * pos))) / np.sum(w))
+    return out
 
 
 def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
@@ -336,7 +378,8 @@ def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
     return np.sqrt(cov[..., ax, ax])
 
 
-def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None, lower_sigma: bool = False) -> Tracks:
+def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
+                          phase_coherence=None, lower_sigma: bool = False) -> Tracks:
     """The record's own pixel-locking bias removed from ``tracks`` (see the module docstring).
 
     ``settings["pixel_locking"]`` records, per axis: whether the phases were covered (``observable``),
@@ -344,7 +387,9 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     whether the correction was applied, the spline's knot spacing (frames) and the RMS of the
     systematic sigma added; ``settings["systematic_px"]`` the RMS systematic term per axis (0 when
     nothing was removed, NaN when the bias could not be measured).  ``edge_sigma_px``: the target's
-    measured total edge blur, for the a-priori bound when the bias cannot be measured.
+    measured total edge blur, for the a-priori bound when the bias cannot be measured;
+    ``phase_coherence``: per axis, how much of one edge's locking survives in the target's estimate
+    (:func:`edge_phase_coherence`; None: all of it), which scales that bound.
     ``lower_sigma``: the record's scatter may lower sigma too (trackers that measure every frame on
     its own, :attr:`~optivib.track._pipeline.FrameTracker.independent_frames`).
     """
@@ -411,23 +456,46 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     info["axes"] = axes
     # axes whose bias the record could not measure (not merely found insignificant): bounded instead
     unmeasured = [ax for ax, e in enumerate(axes) if not e.get("applied") and e.get("not_applied") != _NOT_SIGNIFICANT]
-    sharp = edge_sigma_px is not None and np.isfinite(edge_sigma_px) and edge_sigma_px < _SHARP_EDGE_PX
+    known_blur = edge_sigma_px is not None and np.isfinite(edge_sigma_px)
+    coh = np.ones(2) if phase_coherence is None else np.where(np.isfinite(phase_coherence), phase_coherence, 1.0)
+    if phase_coherence is not None:
+        info["edge_phase_coherence"] = [float(c) for c in coh]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-    if unmeasured and sharp:
-        amp, how = a_priori_locking_px(edge_sigma_px), f"edge blur {edge_sigma_px:.2f} px"
+    said = []
+    if unmeasured and known_blur and edge_sigma_px < _SHARP_EDGE_PX:
+        how = f"edge blur {edge_sigma_px:.2f} px"
+        if phase_coherence is not None:
+            how += ", edge phase coherence " + "/".join(f"{coh[ax]:.2f}" for ax in unmeasured)
         for ax in unmeasured:
+            amp = a_priori_locking_px(edge_sigma_px) * float(coh[ax])
             # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
             # displacement d under half a pixel, its largest value sqrt(2) A beyond
             var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(D[tv, ax]), 0.5)) ** 2
             C[tv, ax, ax] += var
             sys_rms[ax] = float(np.sqrt(var.mean()))
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-        said = "; ".join(f"{'xy'[ax]}: up to {amp:.2g} px ({how})" for ax in unmeasured)
+            said.append(f"{'xy'[ax]}: up to {amp:.2g} px")
+        said = "; ".join(said) + f" ({how})"
         info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                     "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
                     "sigma - %s", tracks.target, span, said)
-    elif unmeasured:
+    coherent = [ax for ax in unmeasured if coh[ax] > _COHERENT and phase_coherence is not None]
+    if coherent and known_blur and _SHARP_EDGE_PX <= edge_sigma_px < ALIASING_EDGE_PX:
+        # edges that look blurred enough for the a-priori bound to be negligible, all at one phase: the
+        # locking neither averages out over the edges nor shows in the record, and a camera that filtered
+        # after sampling (a discrete kernel, demosaicing) can have a large one (see the module docstring)
+        axs = "/".join("xy"[ax] for ax in coherent)
+        cs = "/".join(f"{coh[ax]:.2f}" for ax in coherent)
+        info["warning"] = (f"pixel locking not measurable from this record and not averaged out over the edges "
+                           f"along {axs} (edge phase coherence {cs}): sigma assumes band-limited optics")
+        log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y) and the "
+                    "target's edges along %s sit at one sub-pixel phase (coherence %s), so it does not average "
+                    "out over them either; sigma assumes band-limited optics (edge blur %.2f px), and a camera "
+                    "that aliases (a small fill factor, filtering after sampling, a colour lattice) can bias a "
+                    "small motion by several per cent - turn the target a few degrees, or record a motion over "
+                    "every sub-pixel phase (1.5 px or more)", tracks.target, span, axs, cs, edge_sigma_px)
+    elif unmeasured and not said:
         log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every sub-pixel "
                  "phase must be visited, slowly enough to follow): not removed", tracks.target, span)
     return dataclasses.replace(tracks, target_dxy_px=D, target_cov_px2=C, point_dxy_px=PD,
