@@ -366,7 +366,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="frames per recording (default 400; --psf 240)")
     ap.add_argument("--board-pitch", type=float, default=SQUARE_PX,
                     help="--psf: the checkerboard's square, px (default 20: every edge at one sub-pixel phase, "
-                         "the worst case; 20.4 spreads them over the pixel; writes bench_accuracy_psf_board<pitch>.json)")
+                         "the worst case; 20.4 spreads them over the pixel; writes "
+                         "bench_accuracy_psf_board<pitch>.json)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     ap.add_argument("--json", type=Path, default=BENCH_DIR / "bench_accuracy.json", help="output JSON")
     args = ap.parse_args(argv)

@@ -71,7 +71,7 @@ _PAD = 4  # template pixels kept around every window for the spline support
 # fast path: a marker valid in the previous frame is registered from its prediction without the coarse LK
 # track, and kept if it moved at most this far from the prediction (well inside the fine registration's basin)
 _FAST_STEP_PX = 0.5
-_SHARPNESS_LIMIT_PX = ALIASING_EDGE_PX  # total edge blur below which aliasing biases sub-pixel shifts (see _edge_sigma_px)
+_SHARPNESS_LIMIT_PX = ALIASING_EDGE_PX  # total edge blur below which aliasing biases sub-pixel shifts
 # what carries from one frame to the next is rounded to binary fractions: the start of the fine registration
 # (position 1/32 px, gain 2^-10, offset 1/16 of a grey level; far inside its basin).  A frame's result then
 # depends on the previous frames only through these rounded values, so a chunk of the recording that starts a

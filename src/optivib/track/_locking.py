@@ -71,7 +71,8 @@ from scipy.sparse.linalg import splu
 
 from ._result import Tracks
 
-__all__ = ["correct_pixel_locking", "a_priori_locking_px", "edge_phase_coherence", "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
+__all__ = ["correct_pixel_locking", "a_priori_locking_px", "edge_phase_coherence", "ALIASING_EDGE_PX",
+           "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
 
 log = logging.getLogger(__name__)
 
