@@ -409,6 +409,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     ref = np.asarray(tracks.target_ref_xy_px, float)
     pref = np.asarray(tracks.point_ref_xy_px, float)
     D0, PD0 = D.copy(), PD.copy()  # the other axis' positions, as measured
+    coh = np.ones(2) if phase_coherence is None else np.where(np.isfinite(phase_coherence), phase_coherence, 1.0)
     axes, sys_rms = [], []
     for ax in range(2):
         ox = 1 - ax
@@ -448,9 +449,14 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                     gp = basis.relative(pref[j, ax] + xp, vp, pref[j, ax], pref[j, ox])
                     PD[pv, j, ax] = xp - gp @ pf.a
         else:
-            sys_rms.append(0.0 if fit is not None and fit.reason == _NOT_SIGNIFICANT else float("nan"))
-            # nothing removed; sigma still checked against the record's scatter about a smooth motion
-            scale = _record_scatter(k[tv], x, s, lower_sigma)
+            insignificant = fit is not None and fit.reason == _NOT_SIGNIFICANT
+            sys_rms.append(0.0 if insignificant else float("nan"))
+            # nothing removed; sigma still checked against the record's scatter about a smooth motion - and
+            # lowered to it too where no locking hides in that smooth motion: none was found over every phase,
+            # or the edges' phases spread so that it averages out (a registration's sigma, from its residual,
+            # also holds the template's misfit at other phases, which then costs the position nothing)
+            free = insignificant or (not entry["observable"] and phase_coherence is not None and coh[ax] < _COHERENT)
+            scale = _record_scatter(k[tv], x, s, lower_sigma or free)
             if scale is not None:
                 _scale_axis(C, tv, ax, scale, entry, "scatter about a smooth fit of the motion")
         axes.append(entry)
@@ -458,7 +464,6 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     # axes whose bias the record could not measure (not merely found insignificant): bounded instead
     unmeasured = [ax for ax, e in enumerate(axes) if not e.get("applied") and e.get("not_applied") != _NOT_SIGNIFICANT]
     known_blur = edge_sigma_px is not None and np.isfinite(edge_sigma_px)
-    coh = np.ones(2) if phase_coherence is None else np.where(np.isfinite(phase_coherence), phase_coherence, 1.0)
     if phase_coherence is not None:
         info["edge_phase_coherence"] = [float(c) for c in coh]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)

@@ -168,7 +168,8 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
     from ._locking import correct_pixel_locking
 
     return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
-                                   phase_coherence=t.settings.get("edge_phase_coherence"), lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
+                                   phase_coherence=t.settings.get("edge_phase_coherence"),
+                                   lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
 
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",
