@@ -254,3 +254,30 @@ def test_reference_update_follows_a_rotating_texture():
     e0 = strict.point_dxy_px - truth
     assert np.sqrt(np.nanmean(e0[strict.point_valid] ** 2)) > 1.25 * rms
     assert np.nanmax(np.abs(e0[strict.point_valid])) > 1.5 * worst
+
+
+def test_needless_reference_updates_undone_after_the_record():
+    """Runs of samples on an updated template: given back the reference template's estimates where those
+    agree with them within both covariances (the update was not needed), kept where they drift apart."""
+    from optivib.track._features import _undo_needless_updates
+
+    rng = np.random.default_rng(3)
+    n_frames, s = 200, 0.01
+    truth = np.c_[np.linspace(0, 2, n_frames), np.zeros(n_frames)]
+    P = np.repeat(truth[:, None, :], 2, axis=1) + s * rng.standard_normal((n_frames, 2, 2))
+    COV = np.tile(np.eye(2) * s ** 2, (n_frames, 2, 1, 1))
+    R = np.full((n_frames, 2), int(Reason.OK))
+    REF = np.full((n_frames, 2), -1)
+    REF[50:90] = 49                                       # both points on the template of frame 49 ...
+    REF[120:150, 0] = 119                                 # ... and point 0 on another one later
+    P0, C0 = np.full_like(P, np.nan), np.full_like(COV, np.nan)
+    on = REF >= 0
+    P0[on] = (np.repeat(truth[:, None, :], 2, axis=1) + s * rng.standard_normal((n_frames, 2, 2)))[on]
+    C0[on] = np.eye(2) * s ** 2
+    P0[50:90, 1, 0] += np.linspace(0, 0.2, 40)           # point 1's reference template drifts away (a turn)
+    P_in = P.copy()
+    undone = _undo_needless_updates(P, COV, R, REF, P0, C0)
+    np.testing.assert_array_equal(undone, [2, 0])
+    np.testing.assert_array_equal(P[on[:, 0], 0], P0[on[:, 0], 0])  # drift-free estimates back
+    assert (REF[:, 0] == -1).all() and (REF[50:90, 1] == 49).all()
+    np.testing.assert_array_equal(P[:, 1], P_in[:, 1])               # the needed update kept

@@ -34,9 +34,12 @@ def test_guitar_strings_from_automatic_features(tmp_path, capsys):
     out = tmp_path / "guitar"
     assert main(["-q", "track", str(GUITAR), "--target", "features", "--fps", "600", "--max-points", "60",
                  "-o", str(out)]) == 0, capsys.readouterr().err
-    # the strings move by a fraction of a pixel, yet most samples sit on updated templates: said (issue 16)
-    err = capsys.readouterr().err
-    assert "registered against updated templates" in err and "--residual-gate 0" in err, err
+    # the strings move by a fraction of a pixel, and the residual gate fires on the noise (~8300 updates);
+    # the reference templates' estimates agree with the updated ones', so after the record every such run
+    # is drift-free again (before: a median drift-free fraction of 0.095 and a warning, issue 16)
+    tracker = json.loads((out / "run.json").read_text())["tracker"]
+    assert sum(tracker["reference_updates"]) > 1000
+    assert np.median([f for f in tracker["drift_free_fraction"] if f is not None]) > 0.95
     tops = []
     for g in _groups(out / "targets.csv"):
         s = load_series(out / "targets.csv", column="dy_px", target=g)

@@ -58,9 +58,6 @@ _MIXED_RESIDUAL_RATIO = 1.25  # a moving window's residual above this multiple o
 _EDGE_PX = 2  # LK / fine search margin kept from the image border at acquisition
 _TEMPLATE_RESIDUAL_RATIO = 1.25  # warm-up frame averaged into the template: residual within this of the first's
 _CHAIN_FRAMES = 6  # a point located this many frames ago is followed from there (coarse LK, reference update)
-# a record whose points move less than this (median over the points of their largest excursion) looks still:
-# reference updates in most of its frames are then worth a warning
-_STILL_SPAN_PX = 2.0
 # a frame whose mean absolute difference to the previous one is below this (8-bit grey levels) repeats its
 # picture (frame-rate conversion, duplicated frames); two frames with independent noise sigma differ by
 # 1.13 sigma on average, so this is noise below ~0.45 grey levels, i.e. nothing new
@@ -251,6 +248,8 @@ class _FrameOut:
     offset: np.ndarray
     residual: np.ndarray  # (n,) residual sigma against the original template, grey levels (NaN if not registered)
     ref_frame: np.ndarray  # (n,) frame index of the active template after this frame (-1: the reference frame)
+    p0: np.ndarray        # (n, 2) the registration against the reference frame's template where an updated one
+    cov0: np.ndarray      # (n, 2, 2) was used instead (NaN elsewhere): for :func:`_undo_needless_updates`
 
 
 class _Tracker:
@@ -413,6 +412,7 @@ class _Tracker:
         gain = np.full(n, np.nan)
         offset = np.full(n, np.nan)
         res = np.full(n, np.nan)     # residual against the original template (the grouping's mixed test)
+        p0, cov0 = np.full((n, 2), np.nan), np.full((n, 2, 2), np.nan)
         if good.size:
             slow = np.setdiff1d(good, fast, assume_unique=True)
             if fast.size:
@@ -445,6 +445,8 @@ class _Tracker:
                 k = good[upd]
                 r0, f0 = self._fine(img, self.tpl0, k, d_lk)
                 res[k] = r0.residual_sigma
+                k0 = f0 == Reason.OK
+                p0[k[k0]], cov0[k[k0]] = r0.p_xy_px[k0], r0.cov_px2[k0]
                 back = (f0 == Reason.OK) & self._fits(r0, floor[k], unknown=False)
                 if back.any():
                     kb = k[back]
@@ -461,6 +463,8 @@ class _Tracker:
                 if cand.size:
                     r1, f1 = self._fine(img, self.tpl, cand, d_lk)
                     j = np.searchsorted(good, cand)
+                    first = (fine[j] == Reason.OK) & ~upd[j]  # registered against the reference frame's template
+                    p0[cand[first]], cov0[cand[first]] = rr.p_xy_px[j[first]], rr.cov_px2[j[first]]
                     _merge(rr, j, r1, slice(None))
                     fine[j] = f1
                     fits[j] = (f1 == Reason.OK) & self._fits(r1, floor[cand])
@@ -477,7 +481,7 @@ class _Tracker:
             self.offset[okg] = rr.offset[ok]
             self.val_residual[okg] = rr.residual_sigma[ok]
         self._remember(index, img, cur, raw, p, cov, gain, offset)
-        return _FrameOut(p, cov, reason, raw, gain, offset, res, self.updated_at.copy())
+        return _FrameOut(p, cov, reason, raw, gain, offset, res, self.updated_at.copy(), p0, cov0)
 
     def _floor(self, img, idx, d0, index) -> np.ndarray:
         """Residual of windows ``idx`` against the point's last valid frame (registered here for the purpose),
@@ -790,6 +794,47 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
+def _undo_needless_updates(P, COV, R, REF, P0, C0, p_value: float = 1e-3) -> np.ndarray:
+    """Samples of an updated template replaced, in place, by the reference frame's template's estimates
+    where those agree with them over the template's whole run; the runs undone, per point.
+
+    The residual gate cannot tell, when it fires, a window whose appearance changed from one whose
+    reference template misfits it only at other sub-pixel phases (an aliased image, a colour lattice):
+    both fit the last frame better.  The record can.  Over a run of samples on one updated template,
+    the reference template's estimates (registered every frame for the return test) are compared with
+    the updated template's: a chi-square of their differences against the sum of both covariances (the
+    updated one's includes the error its update carried over; the two share the frame's noise, so the
+    test is lenient) with p >= ``p_value`` over ``2 x`` the run's length degrees of freedom.  An
+    appearance change (a turn, a deformation) drives them apart by many sigma and its run stays; a run
+    that agrees is the drift-free template's, which carries no update's error, and the pixel-locking
+    correction can model it (one phase function, against one template).  ``P, COV, R, REF``: as
+    recorded (frames x points); ``P0, C0``: the reference template's estimates where an updated one was
+    used (NaN elsewhere)."""
+    from scipy import stats
+
+    n_frames, n = R.shape
+    undone = np.zeros(n, np.int64)
+    for j in range(n):
+        on = (R[:, j] == Reason.OK) & (REF[:, j] >= 0)
+        if not on.any():
+            continue
+        # runs of consecutive valid samples on one updated template
+        key = np.where(on, REF[:, j], -1)
+        edges = np.flatnonzero(np.diff(np.r_[-1, key, -1]) != 0)
+        for a, b in zip(edges[:-1], edges[1:]):
+            if key[a] < 0:
+                continue
+            d = P0[a:b, j] - P[a:b, j]
+            var = (np.stack([C0[a:b, j, 0, 0], C0[a:b, j, 1, 1]], axis=1)
+                   + np.stack([COV[a:b, j, 0, 0], COV[a:b, j, 1, 1]], axis=1))
+            if not np.all(np.isfinite(d)) or not np.all(var > 0):
+                continue
+            if stats.chi2.sf(float(np.sum(d ** 2 / var)), d.size) >= p_value:
+                P[a:b, j], COV[a:b, j], REF[a:b, j] = P0[a:b, j], C0[a:b, j], -1
+                undone[j] += 1
+    return undone
+
+
 def _drift_free_fraction(R: np.ndarray, ref_frame: np.ndarray) -> list:
     """Per point: the fraction of its valid samples registered against the reference frame itself."""
     ok = R == Reason.OK
@@ -829,6 +874,7 @@ class FeatureTracker(FrameTracker):
         self.prefilter_sigma_px, self.residual_gate = float(prefilter_sigma_px), float(residual_gate)
         self.names, self.source_name = names, source_name
         self.frames, self.times, self.Ps, self.COVs, self.Rs, self.RES, self.REF = [], [], [], [], [], [], []
+        self.P0s, self.C0s = [], []
 
     def start(self, frames) -> None:
         self.t_start = time.perf_counter()
@@ -900,6 +946,8 @@ class FeatureTracker(FrameTracker):
         self.Rs.append(out.reason)
         self.RES.append(out.residual)
         self.REF.append(out.ref_frame)
+        self.P0s.append(out.p0)
+        self.C0s.append(out.cov0)
         located = np.all(np.isfinite(out.raw), axis=1)
         self.vel = np.where((located & self.prev_ok)[:, None], out.raw - self.last, self.vel)
         self.last = np.where(located[:, None], out.raw, self.last)
@@ -911,29 +959,15 @@ class FeatureTracker(FrameTracker):
             raise OptivibError("grouped features are grouped by their motion over the whole record; a live "
                                "source needs --roi or --no-group")
         self.frames, self.times, self.Ps, self.COVs, self.Rs, self.RES, self.REF = [], [], [], [], [], [], []
-
-    def _warn_updates_on_still_record(self, settings: dict, P: np.ndarray, R: np.ndarray) -> None:
-        """Most samples on updated templates while the points barely moved: the updates (each carrying its
-        error forward) are then likely noise-driven, and ``--residual-gate 0`` would track drift-free."""
-        dff = [v for v in settings["drift_free_fraction"] if v is not None]
-        if not dff or self.residual_gate <= 0 or np.median(dff) >= 0.5:
-            return
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # points never valid
-            ok = np.where((R == Reason.OK)[..., None], P, np.nan)
-            span_px = float(np.nanmedian(np.nanmax(np.nanmax(ok, axis=0) - np.nanmin(ok, axis=0), axis=1)))
-        if span_px < _STILL_SPAN_PX:
-            logger.warning("%s: most samples were registered against updated templates (median drift-free fraction "
-                           "%.2f, median %d reference updates per point) although the points moved by only %.2g px: "
-                           "every update carries its error forward; on a texture that does not change, "
-                           "--residual-gate 0 tracks drift-free", self.source_name, float(np.median(dff)),
-                           int(np.median(settings["reference_updates"])), span_px)
+        self.P0s, self.C0s = [], []
 
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         tr, ref, count, group = self.tr, self.ref, self.count, self.group
         rois, points_xy, names = self.rois, self.points_xy, self.names
         msg = message
         P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
+        REF = np.array(self.REF)
+        undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s))
         frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
@@ -945,9 +979,9 @@ class FeatureTracker(FrameTracker):
                         reference_frame=self.reference_frame, n_points_total=len(ref),
                         residual_gate=self.residual_gate, reference_updates=[int(v) for v in tr.n_updates],
                         repeated_frames=int(tr.n_repeats),
-                        drift_free_fraction=_drift_free_fraction(R, np.array(self.REF)),
+                        reference_updates_undone=[int(v) for v in undone],
+                        drift_free_fraction=_drift_free_fraction(R, REF),
                         elapsed_s=time.perf_counter() - self.t_start)
-        self._warn_updates_on_still_record(settings, P, R)
         if tr.n_repeats > 0.1 * len(self.frames):
             logger.warning("%s: %d of %d frames repeat the previous picture (frame-rate conversion?): about %.3g "
                            "distinct pictures per second; a repeated frame is not a new measurement, and its "
@@ -1023,9 +1057,13 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
         when its registration residual exceeds this multiple of its residual against its last valid frame
         (the noise of two frames plus one step of change); its template is then taken from that frame,
         and that frame's covariance is carried into every later sample (see ``_Tracker``).  The point
-        returns to its reference-frame template as soon as that fits again; ``settings`` records the
-        updates per point and the fraction of drift-free samples.  A sample that fits no template is
-        invalid (``residual``).  0: never update (strictly drift-free; no residual check).
+        returns to its reference-frame template as soon as that fits again.  After the record, a run of
+        samples on one updated template whose reference-template estimates agree with them (chi-square,
+        p >= 1e-3: the update was not needed - a template that misfits only at other sub-pixel phases, or
+        noise) is given back those drift-free estimates (:func:`_undo_needless_updates`).  ``settings``
+        records the updates per point, the runs undone and the fraction of drift-free samples.  A sample
+        that fits no template is invalid (``residual``).  0: never update (strictly drift-free; no
+        residual check).
     names : list of str, optional
         Target names when not grouping.
     source_name : str
