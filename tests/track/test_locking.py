@@ -211,6 +211,17 @@ def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):
     assert "sit at one sub-pixel phase" in caplog.text and "turn the target a few degrees" in caplog.text
 
 
+@pytest.mark.parametrize("motion", ["large", "small"])
+def test_sigma_lowered_to_the_record_where_the_locking_averages_out(motion):
+    """A discrete kernel after sampling on a board of 20.4 px: the edges' locking averages out, but each
+    frame's residual still holds the template's misfit at other phases, and sigma from it was 1.3-1.7 x the
+    error (honesty 0.60 large, 0.77 small).  Where the record shows no locking (every phase visited) or the
+    edges' phases spread, sigma follows the record's scatter down as well: measured 0.92 / 1.01, 0.93 / 0.99."""
+    case = psf_case("checkerboard", MODELS["area+discrete0.7"], motion, 2.0, n_frames=N, board_pitch_px=20.4)
+    assert np.all(case.ratio <= RATIO_GOAL), case  # measured 1.07 / 1.18, 1.12 / 1.12
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
 def test_renderer_is_exact_against_a_finer_grid():
     """The fine grid's only approximation (the optics sampled per cell) moves the board by < 3e-4 px."""
     scene = BoardScene((64.3, 63.8))

@@ -40,17 +40,28 @@ residual, which held the template's misfit at other phases) is scaled by the sca
 (``sqrt(chi2/dof)``, 0.5-10) and the variance of the removed function at each sample is added.  Where
 nothing is removed, the scatter about a smooth fit of the motion alone still checks sigma: when it is
 significantly larger (chi-square, p < 1e-3) on a resolved motion, sigma is scaled up by it.  That is
-what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.  For a
-tracker that measures every frame on its own (circles), a scatter significantly smaller lowers sigma:
-an edge model that misfits the optics the same way in every frame inflates each frame's sigma alike.
-Each point of the target is corrected with its own coefficients on the same spline spacing.
+what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.  A
+scatter significantly smaller lowers sigma where no locking can hide in the smooth motion: for a tracker
+that measures every frame on its own (circles: an edge model that misfits the optics the same way in
+every frame inflates each frame's sigma alike), and for any tracker where the record found no locking
+over every phase or the target's edges spread over the sub-pixel phases (a registration's sigma comes
+from its residual, which also holds the template's misfit at other phases; that misfit then costs the
+position nothing).  Each point of the target is corrected with its own coefficients on the same spline
+spacing.
 
 When the record cannot measure the bias (a motion under 1.5 px, or not resolved), nothing is removed
-and ``settings["pixel_locking"]`` says so.  A target whose measured edges are sharp (total edge blur
-< 0.5 px) then gets the a-priori estimate :func:`a_priori_locking_px` added to its sigma, relative to
-the reference (``sqrt(2) A |sin(pi d)|``), with a warning that names it.  Processing after sampling
-(a discrete kernel, demosaicing) makes edges look blurred while the bias stays large: for a small
-motion on such a camera, the bias is neither measured nor bounded.
+and ``settings["pixel_locking"]`` says so.  What then decides is the target's geometry: each edge's
+locking is a function of its own phase, so a target whose edges spread over the phases (a board turned
+a few degrees, or of 20.4 px squares) averages it out, by the factor :func:`edge_phase_coherence`
+measures on the template (1 when every edge sits at one phase).  A target whose measured edges are sharp
+(total edge blur < 0.5 px) gets the a-priori estimate :func:`a_priori_locking_px`, times that factor,
+added to its sigma, relative to the reference (``sqrt(2) A |sin(pi d)|``), with a warning that names
+it.  Processing after sampling (a discrete kernel, demosaicing) makes edges look blurred while the bias
+stays large; no frame and no small motion can show it (any set of samples of an edge at one phase fits
+some smooth edge, and stretching that edge around each sample changes the motion's scale, not the
+frames).  So where the edges sit at one phase (coherence > 0.5) and look sharper than a total edge
+blur of 1 px, a warning says that the locking is neither measured nor averaged out and that sigma
+assumes band-limited optics.
 
 References
 ----------
