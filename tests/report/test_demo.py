@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import re
 import time
 
@@ -19,12 +20,26 @@ from optivib.report._demo import demo_scene
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    """The one full run of the suite (8 s at 100 fps, 640x480)."""
+    """The one full run of the suite (8 s at 100 fps, 640x480), with the warnings it logged."""
     out = tmp_path_factory.mktemp("demo")
     calls = []
+    warned = _Warnings()
+    logging.getLogger("optivib").addHandler(warned)
     t0 = time.perf_counter()
-    res = run_demo(out, seed=0, progress=lambda d, t: calls.append((d, t)))
-    return res, time.perf_counter() - t0, calls
+    try:
+        res = run_demo(out, seed=0, progress=lambda d, t: calls.append((d, t)))
+    finally:
+        logging.getLogger("optivib").removeHandler(warned)
+    return res, time.perf_counter() - t0, calls, warned.messages
+
+
+class _Warnings(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
 
 
 def _table(path):
@@ -63,7 +78,7 @@ def _parse_rows(md: str, unit: str) -> dict[str, list[str]]:
 
 
 def test_demo_runs_within_budget_and_writes_the_report(demo):
-    res, wall_s, calls = demo
+    res, wall_s, calls, _ = demo
     # The budget is 60 s on 2 idle cores (measured: 16 s); allow twice that so a
     # busy machine does not fail the suite, while a regression to minutes is caught.
     assert wall_s < 120, wall_s
@@ -80,10 +95,16 @@ def test_demo_runs_within_budget_and_writes_the_report(demo):
     assert info["input"]["kind"] == "container"  # the decode path, not the renderer
 
 
+def test_demo_warns_of_nothing(demo):
+    """The demo is the case that works: band-limited optics, a motion over many pixels.  Its first output
+    was once a warning about a small motion's pixel locking that its 53 px motion cannot have."""
+    assert demo[3] == []
+
+
 def test_video_decodes_to_the_rendered_frames(demo):
     # The default encoding is lossless (x264 crf 0), so the effect of compression on
     # the errors below is zero; checked on the first and some later frames.
-    res, _, _ = demo
+    res, *_ = demo
     scene = demo_scene(res.config, res.seed)
     frames = list(open_video(res.files["video"], stop=3)) + list(open_video(res.files["video"], start=500, stop=502))
     for f in frames:
@@ -92,7 +113,7 @@ def test_video_decodes_to_the_rendered_frames(demo):
 
 
 def test_vertical_error_is_within_the_reported_sigma(demo):
-    res, _, _ = demo
+    res, *_ = demo
     c = res.comparison_mm
     sigma = c.median_sigma
     assert c.fraction_valid == 1.0
@@ -120,7 +141,7 @@ def test_modal_frequencies_within_one_percent(demo):
     # the test needs the interpolation between bins (the nearest bin alone can be
     # 0.14 Hz = 4.5 % off at 3.2 Hz).  The damped-transient bias of the estimate,
     # seen on the true signal, is 0.04 % and 0.28 %.
-    res, _, _ = demo
+    res, *_ = demo
     assert res.spectrum.n_samples == 350
     assert res.spectrum.df_hz == pytest.approx(100 / 350)
     f_n = np.array([3.2, 11.7])
@@ -132,7 +153,7 @@ def test_modal_frequencies_within_one_percent(demo):
 
 
 def test_summary_table_holds_numbers_recomputed_from_the_csv_files(demo):
-    res, _, _ = demo
+    res, *_ = demo
     md = res.files["summary"].read_text(encoding="utf-8")
     ref = _independent_errors(res.files["targets"], res.files["truth"])
     rows = _parse_rows(md, "mm")
@@ -172,7 +193,7 @@ def test_cli_demo_quiet_prints_only_the_report_and_passes_its_options(demo, tmp_
 
     import optivib.report._demo as mod
 
-    res, _, _ = demo
+    res, *_ = demo
     seen = {}
 
     def fake(outdir, *, seed, config, progress):
@@ -195,7 +216,7 @@ def test_cli_demo_prints_a_three_line_summary(demo, tmp_path, capsys, monkeypatc
     # Reuses the fixture's result: the CLI is a thin wrapper, the full run happens once.
     import optivib.report._demo as mod
 
-    res, _, _ = demo
+    res, *_ = demo
     seen = {}
 
     def fake(outdir, *, seed, config, progress):
@@ -254,7 +275,7 @@ def test_plot_displacement(tmp_path):
 
 
 def test_contact_sensors_reference_alignment_and_fusion(demo):
-    res, _, _ = demo
+    res, *_ = demo
     s = res.sensors
     for key in ("encoders", "imu", "reference", "fused", "overlay_png", "difference_png"):
         assert res.files[key].is_file() and res.files[key].stat().st_size > 0, key
@@ -278,7 +299,7 @@ def test_contact_sensors_reference_alignment_and_fusion(demo):
 
 def test_cli_compare_on_the_demo_files(demo, tmp_path, capsys):
     """The user's path: optivib compare of the camera's dy (down) against the reference Z (up)."""
-    res, _, _ = demo
+    res, *_ = demo
     out = tmp_path / "cmp"
     code = main(["-q", "compare", str(res.files["targets"]), str(res.files["reference"]), "--vision-column", "dy_mm",
                  "--reference-column", "Z_mm", "--vision-sign", "-1", "--band", "2", "25", "-o", str(out)])
@@ -292,7 +313,7 @@ def test_cli_compare_on_the_demo_files(demo, tmp_path, capsys):
 
 
 def test_six_dof_fusion_section(demo):
-    res, _, _ = demo
+    res, *_ = demo
     scene, pose = res.pose
     for key in ("pose_trajectories_png", "pose_dof_png"):
         assert res.files[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

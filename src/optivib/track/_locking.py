@@ -59,9 +59,11 @@ added to its sigma, relative to the reference (``sqrt(2) A |sin(pi d)|``), with 
 it.  Processing after sampling (a discrete kernel, demosaicing) makes edges look blurred while the bias
 stays large; no frame and no small motion can show it (any set of samples of an edge at one phase fits
 some smooth edge, and stretching that edge around each sample changes the motion's scale, not the
-frames).  So where the edges sit at one phase (coherence > 0.5) and look sharper than a total edge
-blur of 1 px, a warning says that the locking is neither measured nor averaged out and that sigma
-assumes band-limited optics.
+frames).  So where a motion under 1.5 px meets edges that sit at one phase (coherence > 0.5) and look
+sharper than a total edge blur of 1 px, a warning says that the locking is neither measured nor averaged
+out and that sigma assumes band-limited optics.  A motion over many pixels that the spline cannot follow
+meets the locking as an error of a few mpx at most, not as a bias of a few per cent of the motion: an
+info line says that nothing was removed.
 
 References
 ----------
@@ -497,7 +499,10 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                     "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
                     "sigma - %s", tracks.target, span, said)
-    coherent = [ax for ax in unmeasured if coh[ax] > _COHERENT and phase_coherence is not None]
+    # small motions only: one over many pixels that the spline cannot follow meets the locking as an error
+    # of a few mpx at most, not as a bias of a few per cent of the motion (that is left to the info line)
+    coherent = [ax for ax in unmeasured if phase_coherence is not None and coh[ax] > _COHERENT
+                and axes[ax]["span_px"] < _MIN_PERIODS]  # 1.5 periods of the 1 px harmonics
     if coherent and known_blur and _SHARP_EDGE_PX <= edge_sigma_px < ALIASING_EDGE_PX:
         # edges that look blurred enough for the a-priori bound to be negligible, all at one phase: the
         # locking neither averages out over the edges nor shows in the record, and a camera that filtered
