@@ -256,9 +256,40 @@ def test_reference_update_follows_a_rotating_texture():
     assert np.nanmax(np.abs(e0[strict.point_valid])) > 1.5 * worst
 
 
+def test_a_chain_of_updates_follows_the_estimates_its_templates_were_resampled_at():
+    """A chain of updates, each template from the frame before the run (as a lattice's misfit trips the gate):
+    every link carries its template frame's error, here 2 sigma that no covariance holds (the locking of that
+    frame), so run by run the chain drifts by 2 sigma more.  Once a run is undone, the next one follows its
+    template frame's new estimate and agrees with the reference template too (chi-square 1.33 per degree of
+    freedom); without that only the first run was given back.  The estimates are exact but for the links'
+    errors, so that the outcome does not depend on a draw of the noise."""
+    from optivib.track._features import _undo_needless_updates
+
+    n_frames, s, link = 60, 0.01, 0.02
+    frames = np.arange(100, 100 + n_frames)                  # frame indices need not be row numbers
+    truth = np.c_[np.linspace(0, 1, n_frames), np.zeros(n_frames)][:, None, :]
+    P = truth.copy()
+    COV = np.tile(np.eye(2) * s ** 2, (n_frames, 1, 1, 1))
+    REF = np.full((n_frames, 1), -1)
+    for a in (10, 20, 30, 40):                               # runs 10-19, ..., 40-49 on the frame before
+        REF[a:a + 10] = frames[a - 1]
+        P[a:a + 10] = P[a - 1] + link + (truth[a:a + 10] - truth[a - 1])
+        COV[a:a + 10] = COV[a] + COV[a - 1]                  # the registration's and the carried covariance
+    on = REF >= 0
+    P0 = np.where(on[..., None], truth, np.nan)
+    C0 = np.where(on[..., None, None], np.eye(2) * s ** 2, np.nan)
+    R = np.full((n_frames, 1), int(Reason.OK))
+    undone = _undo_needless_updates(P, COV, R, REF, P0, C0, frames)
+    assert undone[0] == 4
+    np.testing.assert_array_equal(P[on[:, 0]], P0[on[:, 0]])
+    np.testing.assert_allclose(COV[on[:, 0]], C0[on[:, 0]])
+
+
 def test_needless_reference_updates_undone_after_the_record():
     """Runs of samples on an updated template: given back the reference template's estimates where those
-    agree with them within both covariances (the update was not needed), kept where they drift apart."""
+    agree with them within both covariances and are at least as precise (the update was not needed), kept
+    where they drift apart or where the reference template is less precise (it agrees only within its
+    larger sigma)."""
     from optivib.track._features import _undo_needless_updates
 
     rng = np.random.default_rng(3)
@@ -275,9 +306,11 @@ def test_needless_reference_updates_undone_after_the_record():
     P0[on] = (np.repeat(truth[:, None, :], 2, axis=1) + s * rng.standard_normal((n_frames, 2, 2)))[on]
     C0[on] = np.eye(2) * s ** 2
     P0[50:90, 1, 0] += np.linspace(0, 0.2, 40)           # point 1's reference template drifts away (a turn)
+    C0[120:150, 0] *= 4.0                                 # point 0's later run: agrees, but less precisely
     P_in = P.copy()
-    undone = _undo_needless_updates(P, COV, R, REF, P0, C0)
-    np.testing.assert_array_equal(undone, [2, 0])
-    np.testing.assert_array_equal(P[on[:, 0], 0], P0[on[:, 0], 0])  # drift-free estimates back
-    assert (REF[:, 0] == -1).all() and (REF[50:90, 1] == 49).all()
+    undone = _undo_needless_updates(P, COV, R, REF, P0, C0, np.arange(n_frames))
+    np.testing.assert_array_equal(undone, [1, 0])
+    np.testing.assert_array_equal(P[50:90, 0], P0[50:90, 0])  # drift-free estimates back
+    assert (REF[50:90, 0] == -1).all() and (REF[50:90, 1] == 49).all() and (REF[120:150, 0] == 119).all()
     np.testing.assert_array_equal(P[:, 1], P_in[:, 1])               # the needed update kept
+    np.testing.assert_array_equal(P[120:150, 0], P_in[120:150, 0])   # and the more precise one

@@ -794,7 +794,7 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
-def _undo_needless_updates(P, COV, R, REF, P0, C0, p_value: float = 1e-3) -> np.ndarray:
+def _undo_needless_updates(P, COV, R, REF, P0, C0, frames, p_value: float = 1e-3) -> np.ndarray:
     """Samples of an updated template replaced, in place, by the reference frame's template's estimates
     where those agree with them over the template's whole run; the runs undone, per point.
 
@@ -806,14 +806,30 @@ def _undo_needless_updates(P, COV, R, REF, P0, C0, p_value: float = 1e-3) -> np.
     updated one's includes the error its update carried over; the two share the frame's noise, so the
     test is lenient) with p >= ``p_value`` over ``2 x`` the run's length degrees of freedom.  An
     appearance change (a turn, a deformation) drives them apart by many sigma and its run stays; a run
-    that agrees is the drift-free template's, which carries no update's error, and the pixel-locking
-    correction can model it (one phase function, against one template).  ``P, COV, R, REF``: as
-    recorded (frames x points); ``P0, C0``: the reference template's estimates where an updated one was
-    used (NaN elsewhere)."""
+    that agrees, and on which the reference template is at least as precise as the updated one (the sum
+    of the variances), is the drift-free template's, which carries no update's error, and the
+    pixel-locking correction can model it (one phase function, against one template).  A reference
+    template that agrees only because its misfit inflates its sigma (a turning texture) is not taken:
+    giving those back made the turning texture's error 12 % larger.
+
+    An updated template is its frame's window resampled at that frame's estimate, so every sample on it
+    carries that estimate's error (and its covariance).  Runs are taken in time order, and a run whose
+    template frame's estimate was given back is compared as it would be on that frame's new estimate:
+    otherwise a chain of updates, each from the frame before, keeps the drift of the links that were
+    undone, and no later run agrees with the reference (points on a colour lattice at noise 1: runs off by
+    30-100 mpx, a constant per run).  A run that does not agree then is kept as it was recorded: it is
+    consistent with the chain it was measured on (moving it onto a reference estimate that agreed only
+    within sigma made a turning texture's error larger).
+
+    ``P, COV, R, REF``: as recorded (frames x points; ``REF`` the frame index of the active template, -1
+    for the reference frame's); ``P0, C0``: the reference template's estimates where an updated one was
+    used (NaN elsewhere); ``frames``: the frame index of each row."""
     from scipy import stats
 
     n_frames, n = R.shape
     undone = np.zeros(n, np.int64)
+    row = {int(f): i for i, f in enumerate(frames)}
+    P_rec, COV_rec = P.copy(), COV.copy()  # the estimates the templates were resampled at
     for j in range(n):
         on = (R[:, j] == Reason.OK) & (REF[:, j] >= 0)
         if not on.any():
@@ -824,12 +840,18 @@ def _undo_needless_updates(P, COV, R, REF, P0, C0, p_value: float = 1e-3) -> np.
         for a, b in zip(edges[:-1], edges[1:]):
             if key[a] < 0:
                 continue
-            d = P0[a:b, j] - P[a:b, j]
+            # the run as it would be on its template frame's estimate as that now stands
+            p, cov = P[a:b, j], COV[a:b, j]
+            t = row.get(int(key[a]))
+            if t is not None and t < a and np.all(np.isfinite(P[t, j])):
+                p, cov = p + (P[t, j] - P_rec[t, j]), cov + (COV[t, j] - COV_rec[t, j])
+            d = P0[a:b, j] - p
             var = (np.stack([C0[a:b, j, 0, 0], C0[a:b, j, 1, 1]], axis=1)
-                   + np.stack([COV[a:b, j, 0, 0], COV[a:b, j, 1, 1]], axis=1))
+                   + np.stack([cov[:, 0, 0], cov[:, 1, 1]], axis=1))
             if not np.all(np.isfinite(d)) or not np.all(var > 0):
                 continue
-            if stats.chi2.sf(float(np.sum(d ** 2 / var)), d.size) >= p_value:
+            if (stats.chi2.sf(float(np.sum(d ** 2 / var)), d.size) >= p_value
+                    and np.trace(C0[a:b, j], axis1=1, axis2=2).sum() <= np.trace(cov, axis1=1, axis2=2).sum()):
                 P[a:b, j], COV[a:b, j], REF[a:b, j] = P0[a:b, j], C0[a:b, j], -1
                 undone[j] += 1
     return undone
@@ -967,7 +989,7 @@ class FeatureTracker(FrameTracker):
         msg = message
         P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
         REF = np.array(self.REF)
-        undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s))
+        undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s), self.frames)
         frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
