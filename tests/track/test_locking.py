@@ -262,6 +262,18 @@ def test_checkerboard_accuracy_across_image_models(name):
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 
+@pytest.mark.parametrize("tracker", ["points", "circle"])
+def test_points_and_circle_on_a_colour_lattice(tracker):
+    """The other two trackers on Bayer + demosaicing, the model that needed the most (benchmark, before the
+    correction: points 2.6 x CRLB with honesty 1.4, circle 1.95 x).  Points need the cross-axis phase
+    function and the needless reference updates undone (1.65 x with the updates kept); measured 1.04 / 1.14
+    and 0.90 / 0.89 (points), 1.23 / 1.22 and 0.97 / 1.00 (circle)."""
+    case = psf_case(tracker, MODELS["bayer+gauss0.5"], "large", 2.0, n_frames=N)
+    assert case.valid_fraction == 1.0
+    assert np.all(case.ratio <= RATIO_GOAL), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
 def test_uncorrected_discrete_kernel_is_biased():
     """The problem the correction solves is real in this test's scene (so the test above can fail)."""
     before = psf_case("checkerboard", MODELS["area+discrete0.7"], "large", 2.0, n_frames=N, correct_locking=False)
