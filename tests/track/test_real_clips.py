@@ -34,9 +34,10 @@ def test_guitar_strings_from_automatic_features(tmp_path, capsys):
     out = tmp_path / "guitar"
     assert main(["-q", "track", str(GUITAR), "--target", "features", "--fps", "600", "--max-points", "60",
                  "-o", str(out)]) == 0, capsys.readouterr().err
-    # the strings move by a fraction of a pixel, and the residual gate fires on the noise (~8300 updates);
-    # the reference templates' estimates agree with the updated ones', so after the record every such run
-    # is drift-free again (before: a median drift-free fraction of 0.095 and a warning, issue 16)
+    # the strings move by a fraction of a pixel, and the residual gate fires on the noise (8346 updates);
+    # the reference templates' estimates agree with the updated ones' and are as precise, so after the
+    # record 7585 of those runs are drift-free again: median drift-free fraction 0.953 (before: 0.095 and
+    # a warning, issue 16; the clip decodes the same every time, so the margin is not a draw of noise)
     tracker = json.loads((out / "run.json").read_text())["tracker"]
     assert sum(tracker["reference_updates"]) > 1000
     assert np.median([f for f in tracker["drift_free_fraction"] if f is not None]) > 0.95

@@ -1081,8 +1081,9 @@ def track_features(video: Iterable, *, rois: Sequence | None = None, points_xy=N
         and that frame's covariance is carried into every later sample (see ``_Tracker``).  The point
         returns to its reference-frame template as soon as that fits again.  After the record, a run of
         samples on one updated template whose reference-template estimates agree with them (chi-square,
-        p >= 1e-3: the update was not needed - a template that misfits only at other sub-pixel phases, or
-        noise) is given back those drift-free estimates (:func:`_undo_needless_updates`).  ``settings``
+        p >= 1e-3, on the template frame's estimate as it stands by then) and are as precise (the update
+        was not needed - a template that misfits only at other sub-pixel phases, or noise) is given back
+        those drift-free estimates (:func:`_undo_needless_updates`).  ``settings``
         records the updates per point, the runs undone and the fraction of drift-free samples.  A sample
         that fits no template is invalid (``residual``).  0: never update (strictly drift-free; no
         residual check).

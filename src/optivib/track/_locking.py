@@ -480,7 +480,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     if phase_coherence is not None:
         info["edge_phase_coherence"] = [float(c) for c in coh]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-    said = []
+    bounded = []  # the axes given the a-priori bound, as said in the warning
     if unmeasured and known_blur and edge_sigma_px < _SHARP_EDGE_PX:
         how = f"edge blur {edge_sigma_px:.2f} px"
         if phase_coherence is not None:
@@ -493,8 +493,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             C[tv, ax, ax] += var
             sys_rms[ax] = float(np.sqrt(var.mean()))
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-            said.append(f"{'xy'[ax]}: up to {amp:.2g} px")
-        said = "; ".join(said) + f" ({how})"
+            bounded.append(f"{'xy'[ax]}: up to {amp:.2g} px")
+        said = "; ".join(bounded) + f" ({how})"
         info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                     "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
@@ -517,7 +517,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                     "that aliases (a small fill factor, filtering after sampling, a colour lattice) can bias a "
                     "small motion by several per cent - turn the target a few degrees, or record a motion over "
                     "every sub-pixel phase (1.5 px or more)", tracks.target, span, axs, cs, edge_sigma_px)
-    elif unmeasured and not said:
+    elif unmeasured and not bounded:
         log.info("%s: pixel locking not measurable from this record (it moves %s px along x/y; every sub-pixel "
                  "phase must be visited, slowly enough to follow): not removed", tracks.target, span)
     return dataclasses.replace(tracks, target_dxy_px=D, target_cov_px2=C, point_dxy_px=PD,
