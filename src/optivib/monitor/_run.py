@@ -98,7 +98,7 @@ class MonitorResult:
 
 
 class _Stop(Exception):
-    """SIGTERM: stop cleanly, as on Ctrl-C."""
+    """SIGTERM or Ctrl-C: stop cleanly after the frame in hand."""
 
 
 def run_monitor(source: str, store_path, config: MeasureConfig, options: MonitorOptions | None = None, *,
@@ -258,11 +258,16 @@ class _Loop:
                                   daemon=True)
         if stop_event is not None:
             threading.Thread(target=lambda: (stop_event.wait(), self.live.stop()), daemon=True).start()
-        old_term = None
+        # SIGTERM and Ctrl-C only raise a flag that the loop reads between frames: an exception raised by the
+        # handler could land inside a tracker's or a sink's ``except Exception`` and be swallowed (a SIGTERM
+        # was once lost that way), or inside a batch's write
+        interrupted = []  # (a list, not an Event: a handler must not take a lock that it may interrupt)
+        old_handlers = {}
         if threading.current_thread() is threading.main_thread():
-            def on_term(signum, frame):
-                raise _Stop()
-            old_term = signal.signal(signal.SIGTERM, on_term)
+            def on_signal(signum, frame):
+                interrupted.append(signum)
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                old_handlers[sig] = signal.signal(sig, on_signal)
         status, reason = "stopped", "source ended"
         started = reference is not None
         warm: list = []
@@ -274,6 +279,8 @@ class _Loop:
         last_flush = time.monotonic()
         try:
             while True:
+                if interrupted:
+                    raise _Stop()
                 try:
                     item = self.q.get(timeout=max(self.options.batch_s / 2, 0.01))
                 except queue.Empty:
@@ -330,8 +337,8 @@ class _Loop:
                     self.store.write_batch(self.run_id, None, events=self._take_events())
             finally:
                 self.store.close_run(self.run_id, status, reason, dropped_frames=self.dropped)
-                if old_term is not None:
-                    signal.signal(signal.SIGTERM, old_term)
+                for sig, old in old_handlers.items():
+                    signal.signal(sig, old)
                 reader.join(timeout=5)
                 for s in self.sinks:
                     close = getattr(s, "close", None)
