@@ -128,7 +128,8 @@ class BoardScene:
 @dataclass(frozen=True)
 class DiscScene:
     """Discs ``(x, y, radius, level change)`` on a uniform background; the cell means of each disc's
-    indicator are integrated with ``sub`` x ``sub`` samples per fine cell where the boundary crosses it."""
+    indicator are integrated with ``sub`` x ``sub`` samples per fine cell (counted per sub-row, where the
+    samples inside are one run, so the cost grows with the discs' rims, not their areas)."""
 
     discs: tuple[tuple[float, float, float, float], ...]
     background: float = 200.0
@@ -148,27 +149,45 @@ class DiscScene:
 
     def cells(self, shape: tuple[int, int], S: int, offset_xy_px) -> np.ndarray:
         h, w = shape
-        out = np.full((h * S, w * S), float(self.background))
-        ox, oy = float(offset_xy_px[0]), float(offset_xy_px[1])
-        m = self.sub
-        frac = (np.arange(m) + 0.5) / m
-        for x, y, r, v in self.discs:
-            x, y = x + ox, y + oy
-            j0, j1 = max(int(np.floor((x - r + 0.5) * S)) - 1, 0), min(int(np.ceil((x + r + 0.5) * S)) + 1, w * S)
-            i0, i1 = max(int(np.floor((y - r + 0.5) * S)) - 1, 0), min(int(np.ceil((y + r + 0.5) * S)) + 1, h * S)
-            xc = -0.5 + (np.arange(j0, j1) + 0.5) / S
-            yc = -0.5 + (np.arange(i0, i1) + 0.5) / S
-            d = np.hypot(xc[None, :] - x, yc[:, None] - y)
-            cov = (d <= r).astype(float)
-            edge = np.abs(d - r) < 0.75 / S  # cells the boundary may cross: integrate with sub-samples
-            ii, jj = np.nonzero(edge)
-            if ii.size:
-                sx = -0.5 + (j0 + jj[:, None] + frac[None, :]) / S - x       # (k, m)
-                sy = -0.5 + (i0 + ii[:, None] + frac[None, :]) / S - y
-                inside = (sx[:, None, :] ** 2 + sy[:, :, None] ** 2) <= r * r  # (k, m, m)
-                cov[ii, jj] = inside.mean(axis=(1, 2))
-            out[i0:i1, j0:j1] += v * cov
+        H, W, m = h * S, w * S, self.sub
+        D = np.asarray(self.discs, float).reshape(-1, 4)
+        x, y = D[:, 0] + float(offset_xy_px[0]), D[:, 1] + float(offset_xy_px[1])
+        r, v = D[:, 2], D[:, 3]
+        # every sub-row (m per row of cells) that a disc crosses: the sub-samples inside it form one run
+        s0 = np.clip(np.floor((y - r + 0.5) * S * m).astype(int) - 1, 0, H * m)
+        s1 = np.clip(np.ceil((y + r + 0.5) * S * m).astype(int) + 1, 0, H * m)
+        g, s = _runs(s0, s1)
+        sy = -0.5 + (s // m + (s % m + 0.5) / m) / S - y[g]
+        t = r[g] * r[g] - sy * sy
+        g, s, half = g[t >= 0], s[t >= 0], np.sqrt(t[t >= 0])
+        xs = (x[g] + 0.5) * S * m - 0.5  # the centre in sub-columns
+        u0 = np.clip(np.ceil(xs - half * S * m), 0, W * m).astype(int)
+        u1 = np.clip(np.floor(xs + half * S * m) + 1, 0, W * m).astype(int)
+        ok = u1 > u0
+        g, row, u0, u1 = g[ok], s[ok] // m, u0[ok], u1[ok]
+        wgt = v[g] / (m * m)
+        # a run's first and last cells take their count of sub-columns, the cells between m each (a
+        # difference array along the row); the counts are whole numbers, scaled by the disc's level / m^2
+        ca, cb = u0 // m, (u1 - 1) // m
+        one, many = ca == cb, ca != cb
+        between = cb > ca + 1
+        n_end = np.concatenate([np.where(one, u1 - u0, (ca + 1) * m - u0), (u1 - cb * m)[many]])
+        at_end = np.concatenate([row * W + ca, (row * W + cb)[many]])
+        at_between = np.concatenate([(row * (W + 1) + ca + 1)[between], (row * (W + 1) + cb)[between]])
+        w_between = np.concatenate([wgt[between], -wgt[between]]) * m
+        out = np.bincount(at_between, weights=w_between, minlength=H * (W + 1)).reshape(H, W + 1)
+        np.cumsum(out, axis=1, out=out)
+        out = out[:, :W]
+        out += np.bincount(at_end, weights=np.concatenate([wgt, wgt[many]]) * n_end, minlength=H * W).reshape(H, W)
+        out += float(self.background)
         return out
+
+
+def _runs(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The members of the runs ``[starts[k], stops[k])``, as (run index, value) arrays."""
+    n = np.maximum(stops - starts, 0)
+    owner = np.repeat(np.arange(n.size), n)
+    return owner, np.arange(owner.size) - np.repeat(np.cumsum(n) - n, n) + starts[owner]
 
 
 # -- image formation ---------------------------------------------------------------------------------
