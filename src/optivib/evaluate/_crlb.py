@@ -79,9 +79,10 @@ def crlb_translation(scene, target: int = 0, frame: int = 0, noise_sigma: float 
     Notes
     -----
     ``diag(inv(F))[a]`` is computed as ``s2 / |(1 - P) J_a|**2``, with ``P``
-    the projection onto the other three columns (the Schur complement, by
-    least squares), which stays well defined when a nuisance is not
-    identifiable (a uniform image makes ``I`` and ``1`` collinear).
+    the projection onto the other three columns (the Schur complement of the
+    columns' Gram matrix, with a pseudo-inverse), which stays well defined
+    when a nuisance is not identifiable (a uniform image makes ``I`` and ``1``
+    collinear).
 
     The bound treats quantisation as additive white noise of variance 1/12,
     which holds when the noise spans a few grey levels; pixels saturated in
@@ -161,14 +162,18 @@ def crlb_from_jacobian(I0: np.ndarray, Ix: np.ndarray, Iy: np.ndarray, variance:
     """
     use = np.ones(I0.shape, dtype=bool) if use is None else np.asarray(use, dtype=bool)
     J = np.stack([Ix[use], Iy[use], I0[use], np.ones(int(use.sum()))], axis=1)
+    # the Schur complement from the columns' Gram matrix (4 x 4: one pass over the pixels), the columns
+    # scaled to unit length so that a nuisance collinear with another (a uniform image) is a zero singular
+    # value that the pseudo-inverse drops, as a least-squares projection would
+    norm = np.sqrt(np.einsum("ij,ij->j", J, J))
+    scale = np.where(norm > 0, norm, 1.0)
+    G = (J.T @ J) / np.outer(scale, scale)
     out = np.empty(2)
     for a in range(2):
-        others = np.delete(J, a, axis=1)
-        coef, *_ = np.linalg.lstsq(others, J[:, a], rcond=None)
-        r = J[:, a] - others @ coef
-        info = float(r @ r)
-        scale = float(J[:, a] @ J[:, a])
-        if scale == 0.0 or info <= 1e-12 * scale:
+        o = [k for k in range(4) if k != a]
+        proj = G[a, o] @ np.linalg.pinv(G[np.ix_(o, o)], rcond=1e-13, hermitian=True) @ G[o, a]
+        info = (G[a, a] - proj) * scale[a] ** 2  # |(1 - P) J_a|^2
+        if norm[a] == 0.0 or info <= 1e-12 * norm[a] ** 2:
             out[a] = np.inf
         else:
             out[a] = math.sqrt(variance / info)
