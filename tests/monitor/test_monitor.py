@@ -289,6 +289,37 @@ def test_monitor_yaml_sections_are_checked_together():
 
 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_code_that_swallows_exceptions_still_stops_the_run(sig, data, tmp_path):
+    """A signal that arrives while the loop runs code under an ``except Exception`` (here: the progress
+    callback; in the field a sink, a tracker, a destructor) still stops the run: once, CI lost a SIGTERM
+    that the handler raised as an exception into such code.  The replay is not real-time, so a lost signal
+    lets the run end with the file instead."""
+    script = f"""
+import os, signal, sys, time
+from optivib.config import MeasureConfig, ScaleConfig, TargetConfig
+from optivib.monitor import MonitorOptions, run_monitor
+
+sent = []
+def on_batch(n):
+    if not sent:
+        sent.append(n)
+        try:
+            os.kill(os.getpid(), signal.{sig})
+            time.sleep(0.5)  # the handler runs here
+        except Exception:
+            pass
+cfg = MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=0.5))
+res = run_monitor(sys.argv[1], sys.argv[2], cfg, MonitorOptions(batch_s=0.05), on_batch=on_batch)
+print(res.status, res.stop_reason, res.frames_stored)
+"""
+    r = subprocess.run([sys.executable, "-c", script, str(data["video"]), str(tmp_path / "s.sqlite")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    status, reason, stored = r.stdout.split()
+    assert (status, reason) == ("stopped", "interrupted") and 0 < int(stored) < 200, r.stdout
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_ctrl_c_or_sigterm_stops_cleanly_with_the_last_batch_committed(sig, data, tmp_path):
     import signal as _signal
 
