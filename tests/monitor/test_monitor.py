@@ -20,8 +20,6 @@ from optivib.cli.main import main
 from optivib.monitor import MonitorOptions, Store, load_monitor_config, run_monitor
 from _helpers import F_HZ, FPS, SCALE, _config, _query, _samples
 
-pytestmark = pytest.mark.heavy
-
 
 def test_replayed_file_gives_the_numbers_of_optivib_track_and_the_true_frequencies(data, tmp_path, capsys):
     store = tmp_path / "s.sqlite"

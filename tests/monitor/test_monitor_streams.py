@@ -16,13 +16,10 @@ import time
 
 import cv2
 import numpy as np
-import pytest
 
 from optivib.cli.main import main
 from optivib.monitor import MonitorOptions, load_monitor_config, run_monitor
 from _helpers import FPS, _config, _free_port, _query, _samples, sender_cmd
-
-pytestmark = pytest.mark.heavy
 
 
 def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):

@@ -32,8 +32,6 @@ from browser import console_messages, needs_chromium, run_chromium
 from optivib.cli.main import main
 from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_video
 
-pytestmark = pytest.mark.heavy
-
 FPS = 50.0
 F_HZ = (2.0, 3.1)
 TOKEN = "t0ken-for-the-serve-tests-0123456789"

@@ -17,8 +17,6 @@ from optivib.io import open_video
 from optivib.report import DemoConfig, plot_displacement, run_demo
 from optivib.report._demo import demo_scene
 
-pytestmark = pytest.mark.heavy
-
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):

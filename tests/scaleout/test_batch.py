@@ -20,8 +20,6 @@ from optivib.cli.main import main
 from optivib.scaleout import SUMMARY_COLUMNS, read_manifest, run_batch
 from optivib.synth import CheckerboardTarget, Scene, sinusoid, write_video
 
-pytestmark = pytest.mark.heavy
-
 FPS = 50.0
 N = 180
 F_HZ = {"a": 4.1, "b": 6.3, "c": 3.2, "d": 5.5}

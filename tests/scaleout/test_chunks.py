@@ -20,8 +20,6 @@ from optivib.synth import CheckerboardTarget, Scene, sinusoid
 
 from indexed_video import read_index, write_indexed_h264
 
-pytestmark = pytest.mark.heavy
-
 CFG = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 0.5}})
 N = 300
 

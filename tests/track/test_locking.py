@@ -15,8 +15,6 @@ from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_fr
 from optivib.track import Reason, Tracks
 from optivib.track._locking import a_priori_locking_px, correct_pixel_locking, edge_phase_coherence
 
-pytestmark = pytest.mark.heavy
-
 MODELS = {m.name: m for m in IMAGE_MODELS}
 N = 240
 RATIO_GOAL = 1.5                 # issue 13: RMS <= 1.5 x the image model's CRLB at noise 2

@@ -17,8 +17,6 @@ from optivib._errors import OptivibError
 from optivib.cli.main import main
 from optivib.signal import amplitude_spectrum, find_peaks, load_series
 
-pytestmark = pytest.mark.heavy
-
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 GUITAR = SHARED / "mit-vidmag-videos" / "guitar.mp4"
 CRANE = SHARED / "mit-vidmag-videos" / "crane_crop.mp4"
