@@ -165,9 +165,10 @@ def crlb_from_jacobian(I0: np.ndarray, Ix: np.ndarray, Iy: np.ndarray, variance:
     # the Schur complement from the columns' Gram matrix (4 x 4: one pass over the pixels), the columns
     # scaled to unit length so that a nuisance collinear with another (a uniform image) is a zero singular
     # value that the pseudo-inverse drops, as a least-squares projection would
-    norm = np.sqrt(np.einsum("ij,ij->j", J, J))
+    G = J.T @ J
+    norm = np.sqrt(np.diag(G))
     scale = np.where(norm > 0, norm, 1.0)
-    G = (J.T @ J) / np.outer(scale, scale)
+    G = G / np.outer(scale, scale)
     out = np.empty(2)
     for a in range(2):
         o = [k for k in range(4) if k != a]

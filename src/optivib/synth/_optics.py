@@ -159,7 +159,8 @@ class DiscScene:
         g, s = _runs(s0, s1)
         sy = -0.5 + (s // m + (s % m + 0.5) / m) / S - y[g]
         t = r[g] * r[g] - sy * sy
-        g, s, half = g[t >= 0], s[t >= 0], np.sqrt(t[t >= 0])
+        crossed = t >= 0
+        g, s, half = g[crossed], s[crossed], np.sqrt(t[crossed])
         xs = (x[g] + 0.5) * S * m - 0.5  # the centre in sub-columns
         u0 = np.clip(np.ceil(xs - half * S * m), 0, W * m).astype(int)
         u1 = np.clip(np.floor(xs + half * S * m) + 1, 0, W * m).astype(int)

@@ -71,7 +71,6 @@ _PAD = 4  # template pixels kept around every window for the spline support
 # fast path: a marker valid in the previous frame is registered from its prediction without the coarse LK
 # track, and kept if it moved at most this far from the prediction (well inside the fine registration's basin)
 _FAST_STEP_PX = 0.5
-_SHARPNESS_LIMIT_PX = ALIASING_EDGE_PX  # total edge blur below which aliasing biases sub-pixel shifts
 # what carries from one frame to the next is rounded to binary fractions: the start of the fine registration
 # (position 1/32 px, gain 2^-10, offset 1/16 of a grey level; far inside its basin).  A frame's result then
 # depends on the previous frames only through these rounded values, so a chunk of the recording that starts a
@@ -94,8 +93,8 @@ def _blur_target_px(edge_sigma_px: float) -> float:
     0.65 px, up to 1.4 px, which roughly halves the remaining bias there at a
     cost in noise (measured on rendered boards, optics sigma 0.3-0.7 px).
     """
-    return float(np.clip(_SHARPNESS_LIMIT_PX + 1.2 * (0.65 - edge_sigma_px), _SHARPNESS_LIMIT_PX,
-                         _SHARPNESS_LIMIT_PX + 0.4))
+    return float(np.clip(ALIASING_EDGE_PX + 1.2 * (0.65 - edge_sigma_px), ALIASING_EDGE_PX,
+                         ALIASING_EDGE_PX + 0.4))
 
 
 def _edge_sigma_px(T: np.ndarray, n_edges: int = 9) -> float:
