@@ -6,13 +6,16 @@ Runs, in a subprocess from the repository root, the README's test command
     .venv/bin/python -m pytest -q                                      (the suite)
 
 and, while the suite runs, polls ``/proc`` (Linux) every ``--interval`` s for the suite's process
-tree: each process's peak resident set size (``VmHWM``, exact between polls) and the sum of the
-current resident sets of all of them (the pytest-xdist workers run side by side, so their sum is
-what the machine must hold).  The kernel's ``ru_maxrss`` of the waited process tree (the largest
+tree: each process's peak resident set size (``VmHWM``, exact between polls), the sum of the
+current resident sets of all of them, and the sum of their proportional set sizes (``Pss``: each
+shared page split among the processes mapping it).  The pytest-xdist workers, the monitor's
+subprocesses and the Dask workers run side by side, so the summed PSS is what the machine must
+hold; the summed RSS overstates it by counting the shared libraries once per process.  The kernel's ``ru_maxrss`` of the waited process tree (the largest
 single process) cross-checks the polled peak.  Also reports the CPU time of the tree and how many
 cores *other* processes used meanwhile (a shared machine makes the wall time pessimistic).
 
-Budget (issue 11): peak RSS of the largest process <= 2 GiB, wall time <= 5 min on 2 cores.
+Budget (issue 11): peak memory <= 2 GiB (the largest process, and the summed PSS of all of them at
+once), wall time <= 5 min on 2 cores.
 Not a test: the suite takes minutes.
 
     .venv/bin/python benchmarks/bench_testsuite.py [--skip-install] [-- PYTEST_ARGS...]
@@ -55,9 +58,15 @@ def _proc_table() -> dict[int, tuple[int, str]]:
     return out
 
 
-def _memory_mib(pid: int) -> tuple[float, float] | None:
-    """``(VmRSS, VmHWM)`` of a process in MiB, or None once it has ended."""
-    rss = hwm = None
+def _memory_mib(pid: int) -> tuple[float, float, float | None] | None:
+    """``(VmRSS, VmHWM, Pss)`` of a process in MiB, or None once it has ended.
+
+    ``Pss`` (``/proc/PID/smaps_rollup``, Linux >= 4.14; None where it cannot be read) divides each
+    shared page among the processes that map it: summed over processes it counts the shared
+    libraries (NumPy, OpenCV, FFmpeg, ... mapped by every worker) once, where the summed RSS counts
+    them once per process.
+    """
+    rss = hwm = pss = None
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
@@ -67,7 +76,15 @@ def _memory_mib(pid: int) -> tuple[float, float] | None:
                     hwm = int(line.split()[1]) / 1024.0
     except OSError:
         return None
-    return None if rss is None or hwm is None else (rss, hwm)
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    pss = int(line.split()[1]) / 1024.0
+                    break
+    except OSError:
+        pass
+    return None if rss is None or hwm is None else (rss, hwm, pss)
 
 
 class TreeMonitor(threading.Thread):
@@ -78,6 +95,7 @@ class TreeMonitor(threading.Thread):
         self.root, self.interval_s = root, interval_s
         self.peak_by_pid: dict[int, tuple[str, float]] = {}
         self.sum_peak_mib = 0.0
+        self.pss_sum_peak_mib: float | None = 0.0  # None once a process's Pss could not be read
         self.most_processes = 0
         self.stop = threading.Event()
 
@@ -89,17 +107,20 @@ class TreeMonitor(threading.Thread):
                 pid = frontier.pop()
                 tree.add(pid)
                 frontier += [p for p, (ppid, _) in table.items() if ppid == pid and p not in tree]
-            total, alive = 0.0, 0
+            total, pss_total, alive = 0.0, 0.0, 0
             for pid in tree:
                 mem = _memory_mib(pid)
                 if mem is None:
                     continue
-                rss, hwm = mem
+                rss, hwm, pss = mem
                 total += rss
+                pss_total = None if pss is None or pss_total is None else pss_total + pss
                 alive += 1
                 name = table.get(pid, (0, "?"))[1]
                 self.peak_by_pid[pid] = (name, max(hwm, self.peak_by_pid.get(pid, (name, 0.0))[1]))
             self.sum_peak_mib = max(self.sum_peak_mib, total)
+            if self.pss_sum_peak_mib is not None:
+                self.pss_sum_peak_mib = None if pss_total is None else max(self.pss_sum_peak_mib, pss_total)
             self.most_processes = max(self.most_processes, alive)
             self.stop.wait(self.interval_s)
 
@@ -132,7 +153,8 @@ def run_suite(pytest_args: list[str], interval_s: float) -> dict:
             # Linux: ru_maxrss of the waited child is the largest of its tree's processes, in KiB
             "ru_maxrss_mib": usage.ru_maxrss / 1024.0 if sys.platform.startswith("linux") else None,
             "peak_rss_largest_mib": peaks[0][0] if peaks else None,
-            "peak_rss_sum_mib": monitor.sum_peak_mib, "processes_at_once": monitor.most_processes,
+            "peak_rss_sum_mib": monitor.sum_peak_mib, "peak_pss_sum_mib": monitor.pss_sum_peak_mib,
+            "processes_at_once": monitor.most_processes,
             "process_peaks_mib": [{"pid": pid, "name": name, "peak_rss_mib": hwm} for hwm, name, pid in peaks],
             "other_processes_cpu_cores": other.cores(), "load_average": {"start": load_start,
                                                                           "end": load_average()},
@@ -161,6 +183,8 @@ def main() -> None:
              "ok" if (r["peak_rss_largest_mib"] or 0) <= BUDGET_RSS_MIB else "OVER"],
             ["  kernel ru_maxrss of the tree (MiB)", mib(r["ru_maxrss_mib"]), "", ""],
             ["peak RSS, sum over processes (MiB)", mib(r["peak_rss_sum_mib"]), "", ""],
+            ["peak PSS, sum over processes (MiB)", mib(r["peak_pss_sum_mib"]), f"{BUDGET_RSS_MIB:.0f}",
+             "-" if r["peak_pss_sum_mib"] is None else "ok" if r["peak_pss_sum_mib"] <= BUDGET_RSS_MIB else "OVER"],
             ["processes at once", r["processes_at_once"], "", ""],
             ["other processes' CPU (cores)", "-" if r["other_processes_cpu_cores"] is None
              else f"{r['other_processes_cpu_cores']:.2f}", "", ""]]
