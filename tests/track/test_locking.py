@@ -102,6 +102,30 @@ def test_no_locking_nothing_removed_and_sigma_kept():
     np.testing.assert_array_equal(out.target_cov_px2, _tracks(meas, 0.001).target_cov_px2)
 
 
+def test_noise_correlated_over_frames_is_not_taken_for_pixel_locking():
+    """A lossy codec's error persists over frames.  Twenty records of the benchmark's motion with AR(1) noise
+    (lag-1 correlation 0.7, no locking at all): the F test alone, at p < 1e-3 on the model the AICc chose from
+    ~25, removed a "phase function" from 4 of the 40 axes (measured); with the test's level divided by the
+    models compared and the coefficients' variance from the residual's autocorrelation, none.  At the
+    nominal 1e-3 the chance of any false removal among 40 axes is 4 %."""
+    from scipy.signal import lfilter
+
+    from optivib.synth._optics import large_motion
+
+    applied, inflation = 0, []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        true = large_motion(240, 60.0)
+        e = lfilter([1.0], [1.0, -0.7], rng.standard_normal((340, 2)), axis=0)[100:] * np.sqrt(1 - 0.7 ** 2)
+        out = correct_pixel_locking(_tracks(true + 0.002 * e, 0.002))
+        axes = out.settings["pixel_locking"]["axes"]
+        applied += sum(bool(a.get("applied")) for a in axes)
+        inflation += [a["correlation_inflation"] for a in axes]
+    assert applied == 0
+    # the variance factor of correlated noise along the fitted function exceeds 1 (measured median 1.36)
+    assert np.median(inflation) > 1.2
+
+
 def test_small_motion_is_not_observable_and_said_so(caplog):
     t = np.arange(600) / 60.0
     meas = np.stack([0.15 * np.sin(2 * np.pi * 2 * t), 0.1 * np.sin(2 * np.pi * 3 * t)], axis=1)

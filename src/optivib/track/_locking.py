@@ -29,8 +29,13 @@ leaves the checkerboard's and the circle's edges with the one-axis terms.
 
 The bias is removed only where the record *resolves* the motion, because when the spline cannot
 follow the motion, the harmonics of the position take up its misfit instead (a 3 Hz vibration at 50
-frames/s spanning one pixel: a 15 % "correction" of its amplitude).  So, besides significance (F test,
-p < 1e-3): the AICc's knot spacing is not the densest offered; refitted with the next denser knots, the
+frames/s spanning one pixel: a 15 % "correction" of its amplitude).  So, besides significance: the F
+test at p < 1e-3 divided by the number of models (terms x knot spacings) the AICc chose from, since the
+model chosen is the one that fits the noise best (Bonferroni), and with the coefficients' variance from
+the residual's autocorrelation along the fitted function (:func:`_correlation_inflation`; a lossy codec's
+error persists over frames: at H.264 crf 23 the plain F test took it for a phase function, and the
+"correction" raised the circle's error from 8.5 to 10.1 x the bound); the AICc's knot spacing is not the
+densest offered; refitted with the next denser knots, the
 phase function changes by no more than 20 % plus three times its own uncertainty; the residual is not a
 smooth misfit (Ljung-Box p < 1e-3 with a lag autocorrelation > 0.5); the amplitude is below 0.1 px.
 ``settings["pixel_locking"]["axes"][i]["not_applied"]`` says which failed.
@@ -202,6 +207,7 @@ class _AxisFit:
     max_autocorr: float  # the largest |autocorrelation| of the weighted residual at lags 1.._LAGS
     finer_change_px: float  # RMS change of the phase function when the spline's knots are twice as dense
     reason: str  # why it was not applied ("" when applied)
+    inflation: float  # the coefficients' variance factor for the residual's correlation in time (>= 1)
 
 
 _PHASES = np.linspace(0.0, 2.0, 201)
@@ -264,8 +270,10 @@ def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarr
     return out
 
 
-def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
-    """Fit of ``x`` (one axis; ``v`` the other axis' positions, for a cross-axis ``basis``)."""
+def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v, compared: int = 1) -> _AxisFit | None:
+    """Fit of ``x`` (one axis; ``v`` the other axis' positions, for a cross-axis ``basis``).  ``compared``:
+    how many models the AICc chose it from; the F test's level is divided by it (Bonferroni), since the
+    model that fits the noise best is the one chosen."""
     u = x_ref + x
     w = 1.0 / s
     B = _spline_basis(k, dk)
@@ -276,8 +284,12 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
     dof = x.size - m1
     if dof <= 10 or chi1 <= 0:
         return None
-    scale = chi1 / dof  # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter
-    fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / scale
+    # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter, and its
+    # correlation in time along the fitted function (a codec's error persists over frames)
+    scale = chi1 / dof
+    Z = np.stack([_solve(B, np.zeros((x.size, 0)), F[:, j], w)[2] for j in range(F.shape[1])], axis=1)
+    inflation = _correlation_inflation(r1, Z, a)
+    fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / (scale * inflation)
     p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
     H = basis.grid()
     g = H @ a
@@ -287,7 +299,7 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
     # spline cannot follow the motion, the harmonics take up the misfit instead, and this fails.
     finer = [d for d in _KNOT_FRAMES if d < dk]
     change, reason = float("nan"), ""
-    if p >= _P_SIGNIFICANT:
+    if p >= _P_SIGNIFICANT / max(compared, 1):
         reason = _NOT_SIGNIFICANT
     elif not finer:
         reason = "the motion is too fast for the time spline (it needs the densest knots)"
@@ -304,8 +316,38 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v) -> _AxisFit | None:
             reason = f"the residual is not white (autocorrelation {rho:.2f}): the motion is not resolved"
         elif 0.5 * np.ptp(g) > _MAX_LOCKING_PX:
             reason = f"fitted amplitude {0.5 * np.ptp(g):.2g} px is beyond pixel locking (> {_MAX_LOCKING_PX} px)"
-    return _AxisFit(basis, a, cov * scale, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
-                    rho, change, reason)
+    return _AxisFit(basis, a, cov * scale * inflation, not reason, p, float(0.5 * np.ptp(g)), float(scale), white_p,
+                    rho, change, reason, inflation)
+
+
+def _correlation_inflation(r: np.ndarray, Z: np.ndarray, a: np.ndarray) -> float:
+    """How much more the fitted phase function ``Z a`` varies than white noise of the residual's scatter
+    would make it, at least 1: ``r`` the weighted residual, ``Z`` the weighted terms with the time spline's
+    part removed (both in time order).  The coefficients' covariance with the residual's autocovariance
+    ``gamma_j`` at lags ``|j| <= L`` (Bartlett window; Newey & West 1987) is
+    ``V = (Z'Z)^-1 [sum_j w_j gamma_j Z_t' Z_t+j] (Z'Z)^-1``; the factor is the white-noise Wald statistic
+    of ``a`` over the one with ``V``.  Noise whose autocorrelation matches the terms' makes a phase function
+    look significant where it is not: a lossy codec's error persists over frames, and so does a phase
+    function of a target moving a fraction of a pixel per frame."""
+    n, m = Z.shape
+    L = min(_LAGS, n // 5)
+    if m == 0 or L == 0:
+        return 1.0
+    gamma0 = float(r @ r) / n
+    S = gamma0 * (Z.T @ Z)
+    for j in range(1, L + 1):
+        Zj = Z[:-j].T @ Z[j:]
+        S += (1.0 - j / (L + 1.0)) * (float(r[:-j] @ r[j:]) / n) * (Zj + Zj.T)
+    G = Z.T @ Z
+    try:
+        Ga = np.linalg.solve(G, G @ a)  # = a, kept in the same numerical frame as V below
+        V = np.linalg.solve(G, np.linalg.solve(G, S).T)
+        w_hac = float(Ga @ np.linalg.solve(V, Ga))
+    except np.linalg.LinAlgError:
+        return 1.0
+    w_white = float(a @ G @ a) / gamma0
+    return max(w_white / w_hac, 1.0) if w_hac > 0 else 1.0
+
 
 
 def _record_scatter(k, x, s, lower: bool = False) -> float | None:
@@ -320,7 +362,7 @@ def _record_scatter(k, x, s, lower: bool = False) -> float | None:
     best = _best_knots(k, x, 1.0 / s, np.zeros((x.size, 0)))
     if best is None or best[1] == _KNOT_FRAMES[0]:
         return None
-    _, _, r, m = best
+    _, _, r, m, _ = best
     chi, dof = float(r @ r), x.size - m
     if _smooth_misfit(*_whiteness(r)):
         return None
@@ -354,38 +396,42 @@ def _whiteness(r: np.ndarray) -> tuple[float, float]:
 
 def _best_knots(k, x, w, F):
     """The knot spacing of the lowest AICc for ``x ~ spline + F a`` (weights ``w``): (aicc, dk, weighted
-    residual, n_params), or None.  AICc: the small-sample correction matters, the densest spline has
-    ~n/2 coefficients."""
-    n, best = x.size, None
+    residual, n_params, the number of spacings compared), or None.  AICc: the small-sample correction
+    matters, the densest spline has ~n/2 coefficients."""
+    n, best, tried = x.size, None, 0
     for dk in _KNOT_FRAMES:
         if (k.max() - k.min()) / dk < 3:
             break
         _, _, r, m = _solve(_spline_basis(k, dk), F, x, w)
         if n - m - 1 <= 0:
             continue
+        tried += 1
         aic = n * np.log(max(float(r @ r), 1e-300) / n) + 2 * m + 2 * m * (m + 1) / (n - m - 1)
         if best is None or aic < best[0]:
             best = (aic, dk, r, m)
-    return best
+    return None if best is None else (*best, tried)
 
 
-def _choose_model(k, x, s, x_ref, v) -> tuple[int, _Basis | None]:
-    """Knot spacing (frames) and phase-function terms of the lowest AICc; harmonics only where the motion
-    covers their period (:func:`_covered`), the cross-axis terms only where the motions of both axes
-    cover the plane of the two phases (:func:`_covered_jointly`; none at all: ``(0, None)``)."""
+def _choose_model(k, x, s, x_ref, v) -> tuple[int, _Basis | None, int]:
+    """Knot spacing (frames) and phase-function terms of the lowest AICc, and how many models (terms x
+    knot spacings) were compared; harmonics only where the motion covers their period (:func:`_covered`),
+    the cross-axis terms only where the motions of both axes cover the plane of the two phases
+    (:func:`_covered_jointly`; none at all: ``(0, None, 0)``)."""
     u = x_ref + x
     candidates = [_Basis(tuple(f for f in order if _covered(u, 1.0 if f >= 1 else 2.0)))
                   for order in LOCKING_FREQS_PER_PX]
     if _covered_jointly(u, v):
         candidates.append(_Basis(CROSS_FREQS_PER_PX, cross=True))
-    best = None
+    best, compared = None, 0
     for basis in candidates:
         if not basis.freqs:
             continue
         b = _best_knots(k, x, 1.0 / s, basis.design(u, v))
-        if b is not None and (best is None or b[0] < best[0]):
-            best = (b[0], b[1], basis)
-    return (best[1], best[2]) if best else (0, None)
+        if b is not None:
+            compared += b[4]
+            if best is None or b[0] < best[0]:
+                best = (b[0], b[1], basis)
+    return (best[1], best[2], compared) if best else (0, None, 0)
 
 
 def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
@@ -429,16 +475,17 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         x = D[tv, ax]
         s = np.maximum(_axis_sigma(C[tv], ax), 1e-12)
         u, v = ref[ax] + x, ref[ox] + D0[tv, ox]
-        dk, basis = _choose_model(k[tv], x, s, ref[ax], v)
+        dk, basis, compared = _choose_model(k[tv], x, s, ref[ax], v)
         entry = {"observable": basis is not None, "span_px": float(np.ptp(x))}
-        fit = _fit_axis(k[tv], x, s, ref[ax], dk, basis, v) if basis is not None else None
+        fit = _fit_axis(k[tv], x, s, ref[ax], dk, basis, v, compared) if basis is not None else None
         if basis is not None and fit is None:
             entry.update(observable=False)
         if fit is not None:
             entry.update(period_px=2.0 if min(basis.freqs) < 1 else 1.0, amplitude_px=fit.amplitude_px,
                          p_value=fit.p_value, applied=fit.applied, knot_frames=int(dk), **basis.as_dict(),
                          residual_whiteness_p=fit.whiteness_p, residual_max_autocorr=fit.max_autocorr,
-                         finer_knots_change_px=fit.finer_change_px)
+                         finer_knots_change_px=fit.finer_change_px, correlation_inflation=fit.inflation,
+                         models_compared=compared)
             if fit.reason:
                 entry["not_applied"] = fit.reason
         if fit is not None and fit.applied:
@@ -457,7 +504,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                 if pv.sum() < _MIN_SAMPLES:
                     continue
                 xp, vp = PD[pv, j, ax], pref[j, ox] + PD0[pv, j, ox]
-                pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, basis, vp)
+                pf = _fit_axis(k[pv], xp, np.maximum(PS[pv, j], 1e-12), pref[j, ax], dk, basis, vp, compared)
                 if pf is not None and pf.applied:
                     gp = basis.relative(pref[j, ax] + xp, vp, pref[j, ax], pref[j, ox])
                     PD[pv, j, ax] = xp - gp @ pf.a
