@@ -252,7 +252,9 @@ def _target_info(t, target_type, board_size, square_size_mm, references) -> dict
          "role": "reference" if t.target in set(references) else "measured",
          "compensated_by": t.settings.get("compensated_by"),
          # how the record's pixel locking was measured, what was removed, the systematic sigma it added
-         "pixel_locking": t.settings.get("pixel_locking"), "systematic_px": t.settings.get("systematic_px")}
+         "pixel_locking": t.settings.get("pixel_locking"), "systematic_px": t.settings.get("systematic_px"),
+         # checkerboard: the registration reported, with the anti-aliasing filter or without, and why
+         "prefilter_choice": t.settings.get("prefilter_choice")}
     if target_type == "checkerboard":
         d.update(board_size=list(board_size), square_size_mm=square_size_mm, square_px=t.square_px)
     elif target_type in ("features", "points"):

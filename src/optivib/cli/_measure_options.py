@@ -185,7 +185,8 @@ _OPTIONS = [
                   show_default=True, metavar="PX",
                   help="Checkerboard, features, points: forward-backward error limit of the coarse track."),
     click.option("--prefilter", default=CheckerboardOptions.prefilter_px, show_default=True, metavar="PX|auto",
-                  help="Checkerboard: anti-aliasing Gaussian before the fine registration, px."),
+                  help="Checkerboard: anti-aliasing Gaussian before the fine registration, px (auto: sized from "
+                       "the edges, and the record chooses between it and none)."),
 ]
 
 

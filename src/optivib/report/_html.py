@@ -165,7 +165,7 @@ def _targets_section(run: dict, targets: dict) -> str:
                      _e(", ".join(f"{k} {v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])) or "-"),
                      f"{sig:.3g}" if math.isfinite(sig) else "-",
                      f"{sig_mm:.3g}" if math.isfinite(sig_mm) else "-",
-                     _locking(t.get("pixel_locking"), t.get("systematic_px"))])
+                     _locking(t.get("pixel_locking"), t.get("systematic_px"), t.get("prefilter_choice"))])
     return ("<h2>Targets</h2>" + _table(["target", "role", "type", "valid frames", "invalid: reasons",
                                          "median σ (px)", "median σ (mm)", "pixel locking per axis"],
                                         rows, numeric=(3, 5, 6)) +
@@ -173,8 +173,9 @@ def _targets_section(run: dict, targets: dict) -> str:
             "column says what the record let the tracker measure and remove of its sub-pixel bias.</p>")
 
 
-def _locking(record: dict | None, systematic) -> str:
-    """Per axis: the bias removed, or why nothing was, and the systematic sigma added (px)."""
+def _locking(record: dict | None, systematic, choice: dict | None = None) -> str:
+    """Per axis: the bias removed, or why nothing was, and the systematic sigma added (px); which registration
+    the record chose (checkerboard: with the anti-aliasing filter or without)."""
     if not record:
         return "-"
     axes = record.get("axes") or []
@@ -186,6 +187,10 @@ def _locking(record: dict | None, systematic) -> str:
         if s:
             text += f"; systematic σ {s:.2g} px"
         out.append(f"{name}: {_e(text)}")
+    if choice:
+        out.append(_e(f"registration: {choice.get('chosen')}"
+                      + (" (anti-aliasing filter σ " + f"{choice['prefilter_sigma_px']:.2g} px)"
+                         if choice.get("chosen") == "prefiltered" and choice.get("prefilter_sigma_px") else "")))
     return "<br>".join(out) or _e(record.get("not_applied") or "-")
 
 

@@ -228,6 +228,14 @@ class _FrameResult:
     point_residual: np.ndarray
     raw_p: np.ndarray = None   # (2,) best position estimate even when flagged (for prediction); NaN if lost
     duplicate: bool = False    # the frame's marker region is an exact copy of the previous frame's
+    # the same frame registered without the anti-aliasing pre-filter (from this result's position;
+    # None where it was not made or failed its checks): the record chooses between the two (_prefilter)
+    u_target_p: np.ndarray = None    # (2,)
+    u_target_cov: np.ndarray = None  # (2, 2)
+    u_point_p: np.ndarray = None     # (n, 2), NaN where a corner failed
+    u_point_sigma: np.ndarray = None
+    u_gain: float = np.nan
+    u_offset: float = np.nan
 
     @property
     def valid(self) -> bool:
@@ -307,7 +315,12 @@ class _Tracker:
         else:
             self.edge_sigma_px = float("nan")
             self.prefilter = float(prefilter_sigma_px)
+        # "auto": every frame is also registered without the pre-filter, and the record decides which of
+        # the two to report (optivib.track._prefilter); a pre-filter given by the caller is kept
+        self.shadow = prefilter_sigma_px == "auto" and self.prefilter > 0
         self._set_template(self.T)
+        if self.shadow:
+            self._set_raw_template(self.T)
 
         # -- coarse LK crop: template region + search margin
         self.lk_margin = int(max(16, np.ceil(sq)))
@@ -328,8 +341,9 @@ class _Tracker:
         # the phase caches only save recomputation (their entries depend on the template alone): a copy
         # sent to a worker starts them empty
         st = dict(self.__dict__)
-        for k in ("_cache_t", "_cache_c", "_cache_p"):
-            st[k] = PhaseCache()
+        for k in ("_cache_t", "_cache_c", "_cache_p", "_cache_tu", "_cache_cu", "_cache_pu"):
+            if k in st:
+                st[k] = PhaseCache()
         st.pop("cv2", None)
         return st
 
@@ -360,25 +374,35 @@ class _Tracker:
         s = 2 * self.half + 1
         self.ws_points = WindowSet(self.C, self.t_org, self.pt_x0, self.pt_y0, (s, s))
 
-    def resample_back(self, img: np.ndarray, org: np.ndarray, res: _FrameResult) -> np.ndarray | None:
-        """The low-passed template grid resampled from ``img`` at the estimated displacement.
+    def _set_raw_template(self, T: np.ndarray) -> None:
+        """Use ``T`` (not low-passed) as the reference template of the registration without the pre-filter."""
+        self.C_raw = spline_coefficients(T)
+        self._cache_tu, self._cache_cu, self._cache_pu = PhaseCache(), PhaseCache(), PhaseCache()
+
+    def resample_back(self, img: np.ndarray, org: np.ndarray, res: _FrameResult,
+                      raw: bool = False) -> np.ndarray | None:
+        """The low-passed template grid resampled from ``img`` at the estimated displacement (``raw``: the
+        unfiltered grid at the unfiltered registration's displacement; None where that failed).
 
         The frame is low-passed *before* it is shifted back: the filtered image
         is nearly band-limited, so the sub-pixel resampling adds no aliasing
         error to the averaged template.  Photometrically normalised to the
         reference (gain 1, offset 0).
         """
+        if raw and res.u_target_p is None:
+            return None
+        p, gain, offset = (res.u_target_p, res.u_gain, res.u_offset) if raw else (res.target_p, res.gain, res.offset)
         h, w = self.t_shape
-        x0 = self.t_org[0] + res.target_p[0] - org[0]
-        y0 = self.t_org[1] + res.target_p[1] - org[1]
+        x0 = self.t_org[0] + p[0] - org[0]
+        y0 = self.t_org[1] + p[1] - org[1]
         kx, ky = int(np.floor(x0)), int(np.floor(y0))
-        m = 3 + gaussian_radius(self.prefilter)
+        m = 3 + (0 if raw else gaussian_radius(self.prefilter))
         if kx - m < 0 or ky - m < 0 or kx + w + m + 1 > img.shape[1] or ky + h + m + 1 > img.shape[0]:
             return None
-        sub = self._lowpass(img[ky - m:ky + h + m + 1, kx - m:kx + w + m + 1].astype(np.float64))
-        V = sample_windows(spline_coefficients(sub), np.array([x0 - kx + m]), np.array([y0 - ky + m]), (h, w),
-                           derivatives=False)[0]
-        return (V - res.offset) / res.gain
+        sub = img[ky - m:ky + h + m + 1, kx - m:kx + w + m + 1].astype(np.float64)
+        V = sample_windows(spline_coefficients(sub if raw else self._lowpass(sub)), np.array([x0 - kx + m]),
+                           np.array([y0 - ky + m]), (h, w), derivatives=False)[0]
+        return (V - offset) / gain
 
     # -- one frame --------------------------------------------------------------
     def process(self, img: np.ndarray, org: np.ndarray, p_pred: np.ndarray, fast: bool = False) -> _FrameResult:
@@ -440,7 +464,7 @@ class _Tracker:
         slack = 3 + gaussian_radius(self.prefilter)
         q = np.rint(p_coarse).astype(np.int64)
         ih, iw = img.shape[:2]
-        for ws_full, cache in ((self.ws_target, self._cache_t), (self.ws_core, self._cache_c)):
+        for which, ws_full, cache in (("target", self.ws_target, self._cache_t), ("core", self.ws_core, self._cache_c)):
             th, tw = ws_full.shape
             fx0 = int(self.t_org[0] - org[0]) + int(ws_full.x0[0]) + q[0] - slack
             fy0 = int(self.t_org[1] - org[1]) + int(ws_full.y0[0]) + q[1] - slack
@@ -449,7 +473,8 @@ class _Tracker:
                 break
         else:  # not even the board itself is inside the frame
             return None if fast else _lost(n, Reason.OUT_OF_FRAME)
-        sub = self._lowpass(img[fy0:fy1, fx0:fx1].astype(np.float64))
+        crop = img[fy0:fy1, fx0:fx1].astype(np.float64)
+        sub = self._lowpass(crop)
         sorg = org + np.array([fx0, fy0], dtype=np.float64)
         ws_t = WindowSet(self.C, self.t_org - sorg, ws_full.x0, ws_full.y0, ws_full.shape)
         rt = register_windows(sub, ws_t, p_coarse, gain0=max(float(_rounded(self.last_gain, _START_GAIN)), _START_GAIN),
@@ -485,13 +510,36 @@ class _Tracker:
         point_p = np.where(pv[:, None], rp.p_xy_px, np.nan)
         point_sigma = np.where(pv, np.sqrt(np.trace(rp.cov_px2, axis1=1, axis2=2) / 2.0), np.nan)
         ok_t = tr == Reason.OK
-        return _FrameResult(
+        res = _FrameResult(
             target_p=rt.p_xy_px[0] if ok_t else np.full(2, np.nan),
             target_cov=rt.cov_px2[0] if ok_t else np.full((2, 2), np.nan),
             target_reason=tr, point_p=point_p, point_sigma=point_sigma, point_reason=reason,
             gain=float(rt.gain[0]), offset=float(rt.offset[0]), target_residual=float(rt.residual_sigma[0]),
             point_residual=rp.residual_sigma.copy(),
             raw_p=rt.p_xy_px[0].copy() if np.all(np.isfinite(rt.p_xy_px[0])) else p_coarse.copy())
+        if self.shadow and ok_t:
+            self._register_raw(res, crop, sorg, which, rt, rp, pv, checks)
+        return res
+
+    def _register_raw(self, res: _FrameResult, crop, sorg, which: str, rt, rp, pv, checks) -> None:
+        """The frame's registration without the pre-filter, from the filtered one's estimates (a few mpx
+        away: one or two Gauss-Newton steps), into ``res.u_*``; nothing where the target fails its checks."""
+        ws = self.ws_target if which == "target" else self.ws_core
+        ws_t = WindowSet(self.C_raw, self.t_org - sorg, ws.x0, ws.y0, ws.shape)
+        p_t = rt.p_xy_px[0]
+        ut = register_windows(crop, ws_t, p_t, gain0=rt.gain[0], offset0=rt.offset[0],
+                              cache=self._cache_tu if which == "target" else self._cache_cu)
+        if checks(ut, p_t[None])[0] != Reason.OK:
+            return
+        wp = self.ws_points
+        ws_p = WindowSet(self.C_raw, self.t_org - sorg, wp.x0, wp.y0, wp.shape)
+        p0 = np.where(pv[:, None], rp.p_xy_px, ut.p_xy_px[0])
+        up = register_windows(crop, ws_p, p0, gain0=ut.gain[0], offset0=ut.offset[0], cache=self._cache_pu)
+        upv = pv & (checks(up, p0) == Reason.OK)
+        res.u_target_p, res.u_target_cov = ut.p_xy_px[0].copy(), ut.cov_px2[0].copy()
+        res.u_point_p = np.where(upv[:, None], up.p_xy_px, np.nan)
+        res.u_point_sigma = np.where(upv, np.sqrt(np.trace(up.cov_px2, axis1=1, axis2=2) / 2.0), np.nan)
+        res.u_gain, res.u_offset = float(ut.gain[0]), float(ut.offset[0])
 
     def reacquire(self, img: np.ndarray, board_size, last_p: np.ndarray, full: bool) -> np.ndarray | None:
         """Search for the board again; return the displacement guess or None."""
@@ -620,9 +668,9 @@ class CheckerboardTracker(FrameTracker):
         cx1, cy1 = min(bx1 + crop_margin, W), min(by1 + crop_margin, H)
         org = np.array([cx0, cy0], dtype=np.float64)
         crops = [(f.index, f.t_s, np.asarray(f.image)[cy0:cy1, cx0:cx1].copy()) for f in frames]
-        count = 1
+        count = count_u = 1
         if len(crops) > 1:
-            acc = tr.Tf.copy()
+            acc, acc_u = tr.Tf.copy(), tr.T.copy()
             p_prev = zero
             for i, t, im in crops[1:]:
                 res = tr.process(im, org, p_prev)
@@ -632,9 +680,15 @@ class CheckerboardTracker(FrameTracker):
                     if back is not None:
                         acc += back
                         count += 1
+                    back = tr.resample_back(im, org, res, raw=True) if tr.shadow else None
+                    if back is not None:
+                        acc_u += back
+                        count_u += 1
             tr._set_template(acc / count, filtered=True)
+            if tr.shadow:
+                tr._set_raw_template(acc_u / count_u)
             log.debug("reference template: %d of %d frames averaged", count, len(crops))
-        self.count = count
+        self.count, self.count_u = count, count_u
         lo, hi = np.percentile(tr.Tf, [1, 99])
         self.noise = _NoiseReference(tr.n, self.max_residual_ratio, floor=0.01 * float(hi - lo))
         # for the prediction: the best estimates of the last two frames (None where not located) and of the
@@ -733,40 +787,73 @@ class CheckerboardTracker(FrameTracker):
             self.noise.add(self.results[k])
             self.results[k] = self.noise.check(self.results[k])
         self.n_checked = len(self.results)
+        return [self._tracks(truncated, message, raw=False)]
+
+    def alternatives(self, truncated: bool = False, message: str = "") -> list[Tracks] | None:
+        """The record registered without the anti-aliasing pre-filter (after :meth:`finish`), for the
+        choice between the two (:func:`optivib.track._prefilter.choose_registration`); None when the
+        pre-filter was given by the caller."""
+        return [self._tracks(truncated, message, raw=True)] if self.tr.shadow else None
+
+    def _tracks(self, truncated: bool, message: str, raw: bool) -> Tracks:
         tr, results, roi = self.tr, self.results, self.roi
         elapsed = time.perf_counter() - self.t_start
         settings = dict(method="checkerboard", board_size=list(self.board_size),
                         roi=None if roi is None else list(roi), n_template_frames=self.n_tpl,
-                        template_frames_averaged=self.count, fb_threshold_px=self.fb_threshold_px,
+                        template_frames_averaged=self.count_u if raw else self.count, fb_threshold_px=self.fb_threshold_px,
                         min_ncc=self.min_ncc, max_residual_ratio=self.max_residual_ratio, lk_window_px=tr.lk_win[0],
                         lk_levels=tr.lk_levels, point_window_px=2 * tr.half + 1,
                         target_window_px=list(tr.target_win[::-1]), interpolant="quintic B-spline",
                         template_margins_px=list(tr.margins_px),
                         target_window_xywh_px=[int(tr.t_org[0]) + _PAD, int(tr.t_org[1]) + _PAD,
                                                int(tr.target_win[1]), int(tr.target_win[0])],
-                        prefilter_sigma_px=tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
+                        prefilter_sigma_px=0.0 if raw else tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
                         edge_phase_coherence=[float(c) for c in tr.edge_phase_coherence],
                         reference_frame=self.reference_frame, elapsed_s=elapsed)
-        return [Tracks(
+        n = tr.n
+        if raw:  # a frame whose unfiltered registration failed its checks is not valid there
+            nan2, nan22, nann2, nann = np.full(2, np.nan), np.full((2, 2), np.nan), np.full((n, 2), np.nan), np.full(n, np.nan)
+            uv = np.array([r.valid and r.u_target_p is not None for r in results], bool)
+            target_reason = np.array([r.target_reason if r.u_target_p is not None or not r.valid
+                                      else int(Reason.NOT_CONVERGED) for r in results], dtype=np.int8)
+            point_p = np.array([r.u_point_p if ok else nann2 for r, ok in zip(results, uv)])
+            point_sigma = np.array([r.u_point_sigma if ok else nann for r, ok in zip(results, uv)])
+            point_valid = np.all(np.isfinite(point_p), axis=2)
+            point_reason = np.array([np.where(np.isfinite(ps), r.point_reason,
+                                              np.where(r.point_reason == Reason.OK, int(Reason.NOT_CONVERGED),
+                                                       r.point_reason))
+                                     for r, ps in zip(results, point_sigma)], dtype=np.int8)
+            target_p = np.array([r.u_target_p if ok else nan2 for r, ok in zip(results, uv)])
+            target_cov = np.array([r.u_target_cov if ok else nan22 for r, ok in zip(results, uv)])
+        else:
+            uv = np.array([r.valid for r in results], bool)
+            target_reason = np.array([r.target_reason for r in results], dtype=np.int8)
+            point_p = np.array([r.point_p for r in results])
+            point_sigma = np.array([r.point_sigma for r in results])
+            point_valid = np.array([r.point_reason == Reason.OK for r in results])
+            point_reason = np.array([r.point_reason for r in results], dtype=np.int8)
+            target_p = np.array([r.target_p for r in results])
+            target_cov = np.array([r.target_cov for r in results])
+        return Tracks(
             target=self.name,
             frame=np.array(self.frames, dtype=np.int64),
             t_s=np.array(self.times, dtype=np.float64),
             point_ref_xy_px=tr.corners0.copy(),
-            point_dxy_px=np.array([r.point_p for r in results]),
-            point_sigma_px=np.array([r.point_sigma for r in results]),
-            point_valid=np.array([r.point_reason == Reason.OK for r in results]),
-            point_reason=np.array([r.point_reason for r in results], dtype=np.int8),
+            point_dxy_px=point_p.reshape(len(results), n, 2),
+            point_sigma_px=point_sigma.reshape(len(results), n),
+            point_valid=point_valid.reshape(len(results), n),
+            point_reason=point_reason.reshape(len(results), n),
             target_ref_xy_px=tr.corners0.mean(axis=0),
-            target_dxy_px=np.array([r.target_p for r in results]),
-            target_cov_px2=np.array([r.target_cov for r in results]),
-            target_valid=np.array([r.valid for r in results]),
-            target_reason=np.array([r.target_reason for r in results], dtype=np.int8),
+            target_dxy_px=target_p.reshape(len(results), 2),
+            target_cov_px2=target_cov.reshape(len(results), 2, 2),
+            target_valid=uv,
+            target_reason=target_reason,
             board_size=self.board_size,
             square_px=tr.square_px,
             truncated=truncated,
             truncation_message=message,
             settings=settings,
-        )]
+        )
 
 
 def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None, name: str = "marker",
@@ -806,7 +893,14 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
         registration, px.  "auto" brings sharp images to a total edge blur
         of 1.0 px (up to 1.4 px for very sharp ones, see ``_blur_target_px``),
         which removes most of the aliasing bias of sub-pixel shifts; already
-        blurred images are not filtered.
+        blurred images are not filtered.  With "auto" every frame is also
+        registered without the filter, and the record chooses which of the
+        two to report (:mod:`optivib.track._prefilter`; ``settings
+        ["prefilter_choice"]``, and ``settings["prefilter_sigma_px"]`` is 0
+        where the unfiltered one was chosen).  Only
+        :func:`optivib.track.run_trackers` and what builds on it choose; a
+        tracker's own :meth:`finish` (a live monitor's batches) reports the
+        filtered registration.
     source_name : str
         Name of the input used in error messages.
     progress : callable or None

@@ -61,6 +61,11 @@ class FrameTracker(abc.ABC):
     def finish(self, truncated: bool = False, message: str = "") -> list[Tracks]:
         """The tracks recorded so far, one per target (``truncated``: the source was cut, and why)."""
 
+    def alternatives(self, truncated: bool = False, message: str = "") -> list[Tracks] | None:
+        """Other estimates of the same targets and frames (after :meth:`finish`, in its order), of which the
+        record chooses (:func:`optivib.track._prefilter.choose_registration`); None: there are none."""
+        return None
+
     @property
     def n_recorded(self) -> int:
         """Frames recorded since :meth:`start` or the last :meth:`drain` (every tracker keeps ``frames``)."""
@@ -165,11 +170,31 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
     results = [tr.finish(truncated, message) for tr in trackers]
     if not correct_locking:
         return results
-    from ._locking import correct_pixel_locking
+    from ._locking import correct_pixel_locking, log as locking_log
+    from ._prefilter import CapturedLog, choose_registration
 
-    return [[correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
-                                   phase_coherence=t.settings.get("edge_phase_coherence"),
-                                   lower_sigma=tr.independent_frames) for t in r] for tr, r in zip(trackers, results)]
+    def corrected(t, tr):
+        return correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
+                                     phase_coherence=t.settings.get("edge_phase_coherence"),
+                                     lower_sigma=tr.independent_frames)
+
+    out = []
+    for tr, r in zip(trackers, results):
+        alts = tr.alternatives(truncated, message)
+        if alts is None:
+            out.append([corrected(t, tr) for t in r])
+            continue
+        chosen = []
+        for f_raw, u_raw in zip(r, alts):  # the locking messages of the record chosen only
+            with CapturedLog(locking_log) as said_f:
+                f = corrected(f_raw, tr)
+            with CapturedLog(locking_log) as said_u:
+                u = corrected(u_raw, tr)
+            t, use_u = choose_registration(f_raw, u_raw, f, u)
+            (said_u if use_u else said_f).replay()
+            chosen.append(t)
+        out.append(chosen)
+    return out
 
 
 def run_trackers(video: Iterable, trackers: Sequence[FrameTracker], *, source_name: str = "video",

@@ -1,0 +1,83 @@
+"""The record's choice between the checkerboard's pre-filtered and unfiltered registrations (issue 13).
+
+Ground truth: the image-model family's own renderer (:mod:`optivib.synth._optics`), noise sigma 2,
+240 frames; RMS / CRLB of that image model as in the benchmark (``bench_accuracy.py --psf``).
+"""
+
+import numpy as np
+import pytest
+
+from optivib.evaluate._psf import FPS_HZ, MOTIONS, _scene, psf_case
+from optivib.io import Frame
+from optivib.synth._optics import IMAGE_MODELS, clean_frames, render_model
+from optivib.track import CheckerboardTracker, Reason, Tracks, run_trackers
+from optivib.track._prefilter import choose_registration
+
+MODELS = {m.name: m for m in IMAGE_MODELS}
+N = 240
+HONESTY = (0.8, 1.25)
+
+
+def _choice(name: str, motion: str, **kw) -> dict:
+    scene, shape = _scene("checkerboard", 0)
+    offsets = MOTIONS[motion](N, FPS_HZ)
+    frames = render_model(scene, MODELS[name], shape, offsets, noise_sigma=2.0, seed=0,
+                          clean=clean_frames(scene, MODELS[name], shape, offsets), fps_hz=FPS_HZ)
+    video = [Frame(index=k, t_s=k / FPS_HZ, image=np.ascontiguousarray(f)) for k, f in enumerate(frames)]
+    return run_trackers(video, [CheckerboardTracker((3, 3), **kw)])[0][0].settings
+
+
+def test_band_limited_sharpened_camera_gets_the_unfiltered_registration():
+    """Blur 0.7 px and firmware sharpening: band-limited, so the pre-filter only costs noise (1.27 x the bound
+    with it alone, the benchmark before).  Over every phase the record takes the unfiltered registration by
+    its scatter after the locking correction.  Goal of the issue for band-limited images: 1.2 x (measured
+    1.00 / 1.03)."""
+    info = _choice("gauss0.7+sharpen", "large")["prefilter_choice"]
+    assert info["chosen"] == "unfiltered", info
+    assert sum(np.square(info["unfiltered_rms_px"])) < sum(np.square(info["prefiltered_rms_px"]))
+    case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "large", 2.0, n_frames=N)
+    assert np.all(case.ratio <= 1.2), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
+@pytest.mark.parametrize("name, motion", [("area+discrete0.7", "large"), ("gauss0.7+sharpen", "small")])
+def test_the_pre_filter_is_kept_unless_the_record_shows_it_costs(name, motion):
+    """A discrete kernel after the pixel's area: aliased, and the unfiltered registration locks so much that
+    even corrected it is worse (1.48 against 1.25 x the bound over every phase): the record keeps the
+    pre-filtered one.  A small motion (0.15 px) cannot show which is better, not even on band-limited optics:
+    the filter is kept."""
+    info = _choice(name, motion)["prefilter_choice"]
+    assert info["chosen"] == "prefiltered", info
+    if motion == "small":
+        assert "did not measure the locking" in info["reason"]
+    else:
+        assert sum(np.square(info["unfiltered_rms_px"])) > sum(np.square(info["prefiltered_rms_px"]))
+
+
+def test_a_pre_filter_given_by_the_caller_is_kept():
+    settings = _choice("gauss0.7+sharpen", "large", prefilter_sigma_px=0.6)
+    assert "prefilter_choice" not in settings and settings["prefilter_sigma_px"] == 0.6
+
+
+def _tracks(dxy, sigma, valid=None):
+    n = len(dxy)
+    cov = np.zeros((n, 2, 2))
+    cov[:, 0, 0] = cov[:, 1, 1] = sigma ** 2
+    valid = np.ones(n, bool) if valid is None else valid
+    return Tracks(target="t", frame=np.arange(n), t_s=np.arange(n) / 60.0, point_ref_xy_px=np.array([[50.3, 40.7]]),
+                  point_dxy_px=dxy[:, None, :].copy(), point_sigma_px=np.full((n, 1), sigma),
+                  point_valid=np.ones((n, 1), bool), point_reason=np.zeros((n, 1), np.int8),
+                  target_ref_xy_px=np.array([50.3, 40.7]), target_dxy_px=dxy.copy(), target_cov_px2=cov,
+                  target_valid=valid, target_reason=np.where(valid, int(Reason.OK), int(Reason.NOT_CONVERGED)),
+                  settings={"prefilter_sigma_px": 0.6})
+
+
+def test_unfiltered_registration_that_fails_more_often_is_not_taken():
+    t = np.arange(300) / 60.0
+    true = np.stack([2.5 * np.sin(2 * np.pi * 0.9 * t), 2.0 * np.sin(2 * np.pi * 1.3 * t)], axis=1)
+    f = _tracks(true, 0.0012)
+    valid = np.ones(300, bool)
+    valid[::50] = False  # 2 % of the frames
+    u = _tracks(true, 0.001, valid)
+    chosen, use_u = choose_registration(f, u, f, u)
+    assert not use_u and "held on 294 of the 300" in chosen.settings["prefilter_choice"]["reason"]
