@@ -425,8 +425,10 @@ class MeasureConfig:
             out["tilt_threshold_arcsec"] = st.tilt_threshold_arcsec
         return out
 
-    def tracker(self, source_name: str = "video"):
-        """The :class:`~optivib.track.FrameTracker` for this configuration (after :meth:`validate`)."""
+    def tracker(self, source_name: str = "video", whole_record: bool = True):
+        """The :class:`~optivib.track.FrameTracker` for this configuration (after :meth:`validate`);
+        ``whole_record=False`` for a live source committed frame by frame, where nothing is chosen from the
+        whole record (the checkerboard's registration without its pre-filter is then not made)."""
         from .track import CheckerboardTracker, CircleTracker, FeatureTracker
 
         t = self.target
@@ -434,7 +436,8 @@ class MeasureConfig:
             cb = self.checkerboard
             return CheckerboardTracker(t.board, roi=t.roi[0] if t.roi else None, name=self.target_names(),
                                        n_template_frames=cb.template_frames, fb_threshold_px=cb.fb_threshold_px,
-                                       prefilter_sigma_px=cb.prefilter_px, source_name=source_name)
+                                       prefilter_sigma_px=cb.prefilter_px, choose_prefilter=whole_record,
+                                       source_name=source_name)
         if t.type == "circle":
             c = self.circle
             return CircleTracker(rois=list(t.roi) or None, names=self.target_names(), n_targets=c.n_targets,

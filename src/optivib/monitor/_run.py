@@ -159,7 +159,7 @@ def run_monitor(source: str, store_path, config: MeasureConfig, options: Monitor
     store = Store(store_path)
     try:
         run_id, start_frame, reference, resumed_from = _open_run(store, live, config, resume)
-        tracker = config.tracker(source_name=live.name)
+        tracker = config.tracker(source_name=live.name, whole_record=False)
         poses = None
         if fusion is not None:
             from ._poses import PoseFusion

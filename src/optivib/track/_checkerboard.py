@@ -257,7 +257,7 @@ def _lost(n: int, reason: Reason) -> _FrameResult:
 class _Tracker:
     def __init__(self, first_image: np.ndarray, corners: np.ndarray, *, fb_threshold_px: float,
                  min_ncc: float, lk_window_px: int | None,
-                 prefilter_sigma_px: float | str = "auto"):
+                 prefilter_sigma_px: float | str = "auto", choose_prefilter: bool = True):
         import cv2
 
         self.cv2 = cv2
@@ -317,7 +317,7 @@ class _Tracker:
             self.prefilter = float(prefilter_sigma_px)
         # "auto": every frame is also registered without the pre-filter, and the record decides which of
         # the two to report (optivib.track._prefilter); a pre-filter given by the caller is kept
-        self.shadow = prefilter_sigma_px == "auto" and self.prefilter > 0
+        self.shadow = choose_prefilter and prefilter_sigma_px == "auto" and self.prefilter > 0
         self._set_template(self.T)
         if self.shadow:
             self._set_raw_template(self.T)
@@ -626,7 +626,9 @@ class _NoiseReference:
 
 class CheckerboardTracker(FrameTracker):
     """A checkerboard marker, frame by frame (:class:`~optivib.track._pipeline.FrameTracker`); see
-    :func:`track_checkerboard` for the method and the parameters."""
+    :func:`track_checkerboard` for the method and the parameters.  ``choose_prefilter=False`` (with
+    ``prefilter_sigma_px="auto"``): no registration without the filter for the record's choice - a live
+    monitor, which commits frame by frame and never chooses, saves that work."""
 
     splittable = True
     run_in_frames = 8  # the rounded start state is the serial run's after one or two frames
@@ -634,8 +636,10 @@ class CheckerboardTracker(FrameTracker):
     def __init__(self, board_size: tuple[int, int], *, roi=None, name: str = "marker", n_template_frames: int = 30,
                  fb_threshold_px: float = 0.5, min_ncc: float = 0.9, max_residual_ratio: float = 3.0,
                  lk_window_px: int | None = None, reacquire_every: int = 1,
-                 prefilter_sigma_px: float | str = "auto", source_name: str = "video"):
+                 prefilter_sigma_px: float | str = "auto", choose_prefilter: bool = True,
+                 source_name: str = "video"):
         self.board_size, self.roi, self.name = tuple(board_size), roi, name
+        self.choose_prefilter = bool(choose_prefilter)
         self.n_tpl = max(int(n_template_frames), 1)
         self.warmup_frames = self.n_tpl
         self.fb_threshold_px, self.min_ncc, self.max_residual_ratio = fb_threshold_px, min_ncc, max_residual_ratio
@@ -657,7 +661,8 @@ class CheckerboardTracker(FrameTracker):
             raise OptivibError(f"{source_name}: no checkerboard with {board_size[0]}x{board_size[1]} inner corners "
                                f"found in frame {first.index}{where} (check --board: inner corners, not squares)")
         tr = self.tr = _Tracker(img0, det.xy_px, fb_threshold_px=self.fb_threshold_px, min_ncc=self.min_ncc,
-                                lk_window_px=self.lk_window_px, prefilter_sigma_px=self.prefilter_sigma_px)
+                                lk_window_px=self.lk_window_px, prefilter_sigma_px=self.prefilter_sigma_px,
+                                choose_prefilter=self.choose_prefilter)
         self.reference_frame = int(first.index)
         zero = np.zeros(2)
         # -- warm-up: register the first frames to frame 0, average them into the template, redo them
