@@ -42,6 +42,8 @@ from ._result import Tracks
 
 __all__ = ["choose_registration"]
 
+log = logging.getLogger(__name__)
+
 _MIN_SAMPLES = 30
 _MIN_VALID_RATIO = 0.99  # the unfiltered registration holds on at least this share of the filtered one's frames
 
@@ -89,6 +91,9 @@ def choose_registration(f_raw: Tracks, u_raw: Tracks, f: Tracks, u: Tracks) -> t
                           "sub-pixel phase, or one the time spline cannot follow): the filter is kept")
     if use_u:
         info["chosen"] = "unfiltered"
+        log.info("%s: the registration without the anti-aliasing filter is reported: after the pixel-locking "
+                 "correction it scatters %.2g px RMS about a smooth motion, the filtered one %.2g px",
+                 f.target, float(np.sqrt(su.sum())), float(np.sqrt(sf.sum())))
     chosen = u if use_u else f
     return dataclasses.replace(chosen, settings={**chosen.settings, "prefilter_choice": info}), use_u
 
