@@ -81,3 +81,13 @@ def test_unfiltered_registration_that_fails_more_often_is_not_taken():
     u = _tracks(true, 0.001, valid)
     chosen, use_u = choose_registration(f, u, f, u)
     assert not use_u and "held on 294 of the 300" in chosen.settings["prefilter_choice"]["reason"]
+
+
+def test_sigma_follows_the_unfiltered_record_down_on_a_colour_lattice():
+    """Bayer on a board of 20.4 px squares: the record takes the unfiltered registration (1.08 against 1.24 mpx
+    of scatter), whose per-frame sigma holds the lattice's misfit at other phases - 3 to 4 x the error in
+    variance.  The scatter about the locking fit scales it down (by 0.42 in sigma; std(e/sigma) was 0.73 when
+    that scale could go no lower than 0.5)."""
+    case = psf_case("checkerboard", MODELS["bayer+gauss0.5"], "large", 2.0, n_frames=N, board_pitch_px=20.4)
+    assert np.all(case.ratio <= 1.5), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case

@@ -42,7 +42,7 @@ smooth misfit (Ljung-Box p < 1e-3 with a lag autocorrelation > 0.5); the amplitu
 
 Sigma then follows the record.  Where the bias is removed, the per-frame sigma (from the registration
 residual, which held the template's misfit at other phases) is scaled by the scatter about the fit
-(``sqrt(chi2/dof)``, 0.5-10) and the variance of the removed function at each sample is added.  Where
+(``sqrt(chi2/dof)``, 0.25-10) and the variance of the removed function at each sample is added.  Where
 nothing is removed, the scatter about a smooth fit of the motion alone still checks sigma: when it is
 significantly larger (chi-square, p < 1e-3) on a resolved motion, sigma is scaled up by it.  That is
 what a lossy codec adds to each frame, which is not periodic in position and cannot be removed.  A
@@ -495,7 +495,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             # the per-frame sigma comes from the registration residual, which held the template's misfit
             # at other phases - the part just removed: the record's scatter about the fit says how much
             # of the variance remains
-            _scale_axis(C, tv, ax, float(np.clip(fit.scale, 0.25, 100.0)), entry, "scatter about the fit")
+            _scale_axis(C, tv, ax, float(np.clip(fit.scale, 1.0 / 16.0, 100.0)), entry, "scatter about the fit")
             C[tv, ax, ax] += var
             sys_rms.append(float(np.sqrt(var.mean())))
             # each point: its own phase function on the same spline spacing
