@@ -14,7 +14,8 @@ Four cases (``--case``, default ``all``), each rendered once by :mod:`optivib.sy
   frames, 8-bit, noise sigma 2, as a ``.npy`` stack; 16 given points (``--target points``).
 
 The video cases time, interleaved, ``--repeats`` times each: decoding alone
-(:func:`optivib.io.open_video`, ``prefetch=0`` and ``4``), the tracker on frames already in memory,
+(:func:`optivib.io.open_video`, ``prefetch=0`` and ``4``), the tracker on frames already in memory
+(the checkerboard also without the second registration, unfiltered, that the record chooses from),
 ``measure_video`` (the library call behind ``optivib track``, end to end) and the command line in a
 subprocess; the ratio is to the faster decode-only run (target >= 0.9).  The points case times
 pyidi 1.4's ``LucasKanade.get_displacements`` (same stack, same points, 21 px window, after a JIT
@@ -475,13 +476,15 @@ def run_video_case(case: str, args) -> dict:
     """checkerboard24 / checkerboard40 / circles: optivib against decoding alone."""
     from optivib.config import MeasureConfig
     from optivib.measure import measure_video
-    from optivib.track import track_checkerboard, track_circles
+    from optivib.track import CheckerboardTracker, run_trackers, track_checkerboard, track_circles
 
     if case.startswith("checkerboard"):
         p = scene_params(args, square_px=float(case[len("checkerboard"):]))
         scene = build_scene(p)
         prefix, n_targets, tracker = "throughput", 1, "track_checkerboard"
         track_mem = lambda frames: [track_checkerboard(frames, (3, 3))]  # noqa: E731
+        # the same without the second registration (no anti-aliasing filter) that the record chooses from
+        track_filtered = lambda frames: run_trackers(frames, [CheckerboardTracker((3, 3), choose_prefilter=False)])[0]  # noqa: E731
         config = MeasureConfig().updated({"target": {"board": "3x3"}, "scale": {"mm_per_px": 1.0}})
         measure = lambda path, out: measure_video(path, out, config).tracks  # noqa: E731
         cli_extra = ["--board", "3x3", "--scale", "1"]
@@ -492,6 +495,7 @@ def run_video_case(case: str, args) -> dict:
         scene = build_circle_scene(p)
         prefix, n_targets, tracker = "throughput_circles", len(scene.targets), "track_circles"
         track_mem = lambda frames: track_circles(frames, n_targets=n_targets)  # noqa: E731
+        track_filtered = None
         config = MeasureConfig().updated({"target": {"type": "circle"}, "circle": {"n_targets": n_targets},
                                           "scale": {"mm_per_px": 1.0}})
         measure = lambda path, out: measure_video(path, out, config).tracks  # noqa: E731
@@ -508,7 +512,10 @@ def run_video_case(case: str, args) -> dict:
     stream_info = _stream_info(path)
 
     mem_mode = f"{tracker} (frames in memory)"
+    filtered_mode = f"{tracker}, filtered registration only (frames in memory)"
     modes = _modes(["decode, prefetch=0", "decode, prefetch=4"], mem_mode, args)
+    if track_filtered is not None and not args.no_memory:
+        modes.insert(modes.index(mem_mode), filtered_mode)
     times: dict[str, list[float]] = {m: [] for m in modes}
     counts: dict[str, int] = {}
     checks: dict[str, dict] = {}
@@ -532,6 +539,8 @@ def run_video_case(case: str, args) -> dict:
                     n, dt = run_decode(path, 0 if "=0" in m else 4)
                 elif m == mem_mode:
                     n, dt, res = _timed_series(lambda: track_mem(frames_mem))
+                elif m == filtered_mode:
+                    n, dt, res = _timed_series(lambda: track_filtered(frames_mem))
                 elif m.startswith("measure_video"):
                     n, dt, res = _timed_series(lambda: measure(path, tmp / f"measure{r}"))
                 else:
