@@ -176,11 +176,12 @@ def _spline_basis(k: np.ndarray, dk: int):
 
 
 def _solve(B, F, x, w):
-    """Weighted LS of ``x ~ B c + F a``: (a, cov_a (unscaled), weighted residual, n_params)."""
+    """Weighted LS of ``x ~ B c + F a``: (a, cov_a (unscaled), weighted residual, n_params); ``x`` may be
+    ``(n, k)``, k right-hand sides on one factorisation."""
     nb = B.shape[1]
     Bw = sparse.diags(w) @ B
     Fw = F * w[:, None]
-    xw = x * w
+    xw = x * (w if x.ndim == 1 else w[:, None])
     N = sparse.bmat([[Bw.T @ Bw, sparse.csc_matrix(Bw.T @ Fw)],
                      [sparse.csc_matrix(Fw.T @ Bw), sparse.csc_matrix(Fw.T @ Fw)]], format="csc")
     # a tiny ridge keeps knot intervals without samples (gaps) from making N singular
@@ -287,7 +288,7 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v, compared: int = 1) -> _AxisF
     # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter, and its
     # correlation in time along the fitted function (a codec's error persists over frames)
     scale = chi1 / dof
-    Z = np.stack([_solve(B, np.zeros((x.size, 0)), F[:, j], w)[2] for j in range(F.shape[1])], axis=1)
+    Z = _solve(B, np.zeros((x.size, 0)), F, w)[2]  # the terms' weighted residuals on the time spline alone
     inflation = _correlation_inflation(r1, Z, a)
     fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / (scale * inflation)
     p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
@@ -334,20 +335,18 @@ def _correlation_inflation(r: np.ndarray, Z: np.ndarray, a: np.ndarray) -> float
     if m == 0 or L == 0:
         return 1.0
     gamma0 = float(r @ r) / n
-    S = gamma0 * (Z.T @ Z)
+    G = Z.T @ Z
+    S = gamma0 * G
     for j in range(1, L + 1):
         Zj = Z[:-j].T @ Z[j:]
         S += (1.0 - j / (L + 1.0)) * (float(r[:-j] @ r[j:]) / n) * (Zj + Zj.T)
-    G = Z.T @ Z
+    Ga = G @ a
     try:
-        Ga = np.linalg.solve(G, G @ a)  # = a, kept in the same numerical frame as V below
-        V = np.linalg.solve(G, np.linalg.solve(G, S).T)
-        w_hac = float(Ga @ np.linalg.solve(V, Ga))
+        w_hac = float(Ga @ np.linalg.solve(S, Ga))  # a' V^-1 a, with V^-1 = G S^-1 G
     except np.linalg.LinAlgError:
         return 1.0
-    w_white = float(a @ G @ a) / gamma0
+    w_white = float(a @ Ga) / gamma0
     return max(w_white / w_hac, 1.0) if w_hac > 0 else 1.0
-
 
 
 def _record_scatter(k, x, s, lower: bool = False) -> float | None:
