@@ -816,29 +816,27 @@ class CheckerboardTracker(FrameTracker):
                         edge_phase_coherence=[float(c) for c in tr.edge_phase_coherence],
                         reference_frame=self.reference_frame, elapsed_s=elapsed)
         n = tr.n
-        if raw:  # a frame whose unfiltered registration failed its checks is not valid there
-            nan2, nan22, nann2, nann = np.full(2, np.nan), np.full((2, 2), np.nan), np.full((n, 2), np.nan), np.full(n, np.nan)
-            uv = np.array([r.valid and r.u_target_p is not None for r in results], bool)
-            target_reason = np.array([r.target_reason if r.u_target_p is not None or not r.valid
-                                      else int(Reason.NOT_CONVERGED) for r in results], dtype=np.int8)
-            point_p = np.array([r.u_point_p if ok else nann2 for r, ok in zip(results, uv)])
-            point_sigma = np.array([r.u_point_sigma if ok else nann for r, ok in zip(results, uv)])
-            point_valid = np.all(np.isfinite(point_p), axis=2)
-            point_reason = np.array([np.where(np.isfinite(ps), r.point_reason,
-                                              np.where(r.point_reason == Reason.OK, int(Reason.NOT_CONVERGED),
-                                                       r.point_reason))
-                                     for r, ps in zip(results, point_sigma)], dtype=np.int8)
-            target_p = np.array([r.u_target_p if ok else nan2 for r, ok in zip(results, uv)])
-            target_cov = np.array([r.u_target_cov if ok else nan22 for r, ok in zip(results, uv)])
+        uv = np.array([r.valid for r in results], bool)
+        target_reason = np.array([r.target_reason for r in results], dtype=np.int8)
+        point_reason = np.array([r.point_reason for r in results], dtype=np.int8).reshape(len(results), n)
+        if raw:  # a frame whose unfiltered registration failed its checks is not valid there, nor its corners
+            made = np.array([r.u_target_p is not None for r in results], bool)
+            target_reason[uv & ~made] = Reason.NOT_CONVERGED
+            uv &= made
+
+            def field(name, shape):
+                return np.array([getattr(r, name) if ok else np.full(shape, np.nan) for r, ok in zip(results, uv)])
+
+            target_p, target_cov = field("u_target_p", 2), field("u_target_cov", (2, 2))
+            point_p, point_sigma = field("u_point_p", (n, 2)), field("u_point_sigma", n)
+            point_valid = np.all(np.isfinite(point_p.reshape(len(results), n, 2)), axis=2)
+            point_reason[~point_valid & (point_reason == Reason.OK)] = Reason.NOT_CONVERGED
         else:
-            uv = np.array([r.valid for r in results], bool)
-            target_reason = np.array([r.target_reason for r in results], dtype=np.int8)
-            point_p = np.array([r.point_p for r in results])
-            point_sigma = np.array([r.point_sigma for r in results])
-            point_valid = np.array([r.point_reason == Reason.OK for r in results])
-            point_reason = np.array([r.point_reason for r in results], dtype=np.int8)
             target_p = np.array([r.target_p for r in results])
             target_cov = np.array([r.target_cov for r in results])
+            point_p = np.array([r.point_p for r in results])
+            point_sigma = np.array([r.point_sigma for r in results])
+            point_valid = point_reason == Reason.OK
         return Tracks(
             target=self.name,
             frame=np.array(self.frames, dtype=np.int64),
@@ -846,8 +844,8 @@ class CheckerboardTracker(FrameTracker):
             point_ref_xy_px=tr.corners0.copy(),
             point_dxy_px=point_p.reshape(len(results), n, 2),
             point_sigma_px=point_sigma.reshape(len(results), n),
-            point_valid=point_valid.reshape(len(results), n),
-            point_reason=point_reason.reshape(len(results), n),
+            point_valid=point_valid,
+            point_reason=point_reason,
             target_ref_xy_px=tr.corners0.mean(axis=0),
             target_dxy_px=target_p.reshape(len(results), 2),
             target_cov_px2=target_cov.reshape(len(results), 2, 2),
