@@ -77,7 +77,12 @@ def test_record_rates_turn_tilt_and_distance(tmp_path):
     # video frames at 100 Hz on the simulator's time axis
     tv = np.arange(0.0, 1.2, 0.01)
     stab = log.stability(tv, time_offset_s=_video_offset(sim_t0, log))
-    assert stab.covered.sum() > 0.8 * tv.size
+    # The recording starts after the connection's handshake, later on the simulator's clock the more
+    # loaded the machine: every frame inside the log's span is covered (no gap), none outside it.
+    ts = log.t_s[log.angle_mask]
+    inside = (stab.log_t_s >= ts[0]) & (stab.log_t_s <= ts[-1])
+    assert np.array_equal(stab.covered, inside) and ts[-1] - ts[0] > 1.2 - 3 * PERIOD
+    assert stab.t_s[stab.covered][0] < 0.5  # started before the turn and the tilt checked below
     assert abs(stab.first_turned_s - turn_at) <= PERIOD
     assert not stab.turned[tv < turn_at - PERIOD].any()
     late = (tv > turn_at + PERIOD) & stab.covered
