@@ -314,3 +314,31 @@ def test_needless_reference_updates_undone_after_the_record():
     assert (REF[50:90, 0] == -1).all() and (REF[50:90, 1] == 49).all() and (REF[120:150, 0] == 119).all()
     np.testing.assert_array_equal(P[:, 1], P_in[:, 1])               # the needed update kept
     np.testing.assert_array_equal(P[120:150, 0], P_in[120:150, 0])   # and the more precise one
+
+
+def test_frames_repeating_the_template_picture_keep_an_honest_sigma():
+    """A still start encoded as copies of the first picture (H.264 skips them; frame-rate conversion
+    duplicates them): each copy's window is the template's, its residual 0 and, from the residual, its
+    sigma 0 (it was 1e-9 px), though its error is the template's own, as every frame's is."""
+    from optivib.io import Frame
+
+    tg = SpeckleTarget((60, 60), (100, 100), trajectory=wobble(0.8, 3.1, 0.6, 4.7))
+    sc = Scene((120, 120), (tg,), n_frames=60, blur_sigma_px=1.0, noise_sigma=2.0, seed=3)
+    imgs = [f.image for f in sc.frames()]
+    n_copies = 5
+    imgs = imgs[:1] * (1 + n_copies) + imgs[1:]
+    truth = _truth(sc)
+    truth = np.concatenate([np.repeat(truth[:1], n_copies, axis=0), truth])
+    video = [Frame(index=k, t_s=k / sc.fps_hz, image=im) for k, im in enumerate(imgs)]
+    tr = track_features(video, group=False, max_points=20, min_distance_px=15)[0]
+    assert tr.point_valid.mean() > 0.97
+    assert min(tr.settings["sigma_raised_samples"]) >= n_copies
+    err = tr.point_dxy_px - truth[:, None]
+    err = err - np.nanmean(err, axis=0)  # about each point's datum (the template's own error)
+    sig = tr.point_sigma_px[..., None]
+    copies = slice(1, 1 + n_copies)
+    assert np.nanmin(tr.point_sigma_px[copies]) >= 0.5 * np.nanmedian(tr.point_sigma_px)
+    # ~20 points x 5 copies x 2 axes of N(0, 1): |z| > 4.5 has a chance of 1e-3 among all of them
+    assert np.nanmax(np.abs(err[copies] / sig[copies])) < 4.5
+    z = (err / sig)[tr.point_valid]
+    assert 0.8 <= np.std(z) <= 1.25

@@ -305,9 +305,20 @@ def _noise_free(scene, model: ImageModel, shape: tuple[int, int], offset_xy_px, 
 
 
 def _encode_h264(frames: np.ndarray, crf: int, fps_hz: float = 60.0) -> np.ndarray:
+    """Encode and decode ``frames`` with libx264 (yuv420p, grey chroma), the same bits on every run.
+
+    The frames are padded (edge pixels repeated, right and bottom) to a multiple of 64 px and at least
+    128 px per axis, and cropped back after decoding.  The x264 of PyAV's wheels (18.x) encodes some
+    small frames differently from run to run, single-threaded too: 96 x 96 and 80 x 80 frames of one
+    input gave up to 27 grey levels of difference between runs, while every padded size tried repeats
+    bit for bit - the cause of the points' H.264 rows of the PSF benchmark changing by up to 7 %
+    between runs.  A camera's frame is larger than the target's region anyway.
+    """
     import av
 
-    n, h, w = frames.shape
+    n, h0, w0 = frames.shape
+    h, w = (max(128, -(-v // 64) * 64) for v in (h0, w0))
+    frames = np.pad(frames, ((0, 0), (0, h - h0), (0, w - w0)), mode="edge")
     buf = io.BytesIO()
     chroma = np.full((h // 2, w), 128, np.uint8)
     with av.open(buf, "w", format="mp4") as c:
@@ -324,7 +335,7 @@ def _encode_h264(frames: np.ndarray, crf: int, fps_hz: float = 60.0) -> np.ndarr
     buf.seek(0)
     with av.open(buf, "r") as c:
         out = np.stack([fr.reformat(format="gray").to_ndarray() for fr in c.decode(video=0)])
-    return out
+    return np.ascontiguousarray(out[:, :h0, :w0])
 
 
 def render_model(scene, model: ImageModel, shape: tuple[int, int], offsets_xy_px: np.ndarray, *,

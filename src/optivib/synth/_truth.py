@@ -160,6 +160,9 @@ def write_video(scene, path: str | os.PathLike, *, codec: str = "libx264", crf: 
     preset : str or None, default "ultrafast"
         x264/x265 speed preset.  Slower presets make smaller lossy files, but
         sensor noise barely compresses, and ``"medium"`` takes ~15x longer.
+        Lossy ``"medium"`` of PyAV 18's x264 is not bit-reproducible for some
+        small frames (80 x 80, 96 x 96: differences up to 27 grey levels from
+        run to run, single-threaded too); ``"ultrafast"`` repeats bit for bit.
     options : dict, optional
         Further encoder options (strings), e.g. ``{"qp": "0"}``.
     progress : callable, optional

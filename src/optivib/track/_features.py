@@ -794,6 +794,53 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
+def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, n_warmup: int) -> np.ndarray:
+    """Covariances of samples whose residual is too small for an independent picture, raised in place to
+    the point's typical residual; the samples raised, per point.
+
+    A sample's covariance is its registration residual's variance times the inverse Gauss-Newton matrix,
+    so a window that repeats the template's picture has a residual near 0 and a sigma near 0.  That
+    happens: a codec that skips the first frames of a small motion (H.264 copies the macroblocks; the
+    points' sigma was 1e-9 px, std(error/sigma) 3.7e5), duplicated frames of a frame-rate conversion,
+    and the warm-up frames averaged into the template (their residual has ``1 - 1/m`` of the noise
+    variance of ``m`` averaged frames, not ``1 + 1/m``).  Such a sample measures nothing new against
+    the template, and its error is the template's own plus what the codec left out.  Its residual is
+    compared with the lower decile of the point's residuals over the record's samples on the reference
+    template after the warm-up (not the median: the residual also holds the template's misfit at other
+    sub-pixel phases, which the samples near the template's phase lack; with the median, right sigmas
+    of an aliased record were raised: std(error/sigma) 0.84 -> 0.77 at fill factor 25 %, noise 1).  An independent picture's
+    residual variance is the noise's times chi-square(``dof``)/``dof``, below ``1 - 4 sqrt(2 / dof)`` of
+    it with a probability under 1e-4; a sample below that fraction of the decile's variance is given the
+    decile's variance.  Samples on an updated template (their covariance carries the update's) are left
+    as they are.
+    """
+    n_f, n = RES.shape
+    on_ref = (R == Reason.OK) & (REF == -1) & np.isfinite(RES)
+    ref = on_ref.copy()
+    if n_f > n_warmup:
+        ref[:n_warmup] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        level = np.nanpercentile(np.where(ref, RES, np.nan), 10, axis=0)  # (n,)
+    floor2 = (1.0 - 4.0 * np.sqrt(2.0 / max(int(dof), 1))) * level ** 2
+    with np.errstate(invalid="ignore"):
+        low = on_ref & (RES ** 2 < floor2[None, :])
+    if not low.any():
+        return np.zeros(n, np.int64)
+    # the covariance per unit residual variance (the inverse Gauss-Newton matrix over the gain squared):
+    # the sample's own where its residual is not 0 to rounding, else the point's median
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a point without a usable sample: NaN, not raised
+        unit = COV / (RES ** 2)[..., None, None]
+        usable = on_ref & (RES > 1e-6 * level[None, :])
+        med = np.nanmedian(np.where(usable[..., None, None], unit, np.nan), axis=0)
+    own = low & usable
+    COV[own] = unit[own] * (level ** 2)[np.nonzero(own)[1], None, None]
+    other = low & ~usable
+    COV[other] = med[np.nonzero(other)[1]] * (level ** 2)[np.nonzero(other)[1], None, None]
+    return low.sum(axis=0)
+
+
 def _undo_needless_updates(P, COV, R, REF, P0, C0, frames, p_value: float = 1e-3) -> np.ndarray:
     """Samples of an updated template replaced, in place, by the reference frame's template's estimates
     where those agree with them over the template's whole run; the runs undone, per point.
@@ -990,6 +1037,8 @@ class FeatureTracker(FrameTracker):
         P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
         REF = np.array(self.REF)
         undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s), self.frames)
+        raised = _raise_implausibly_small_residuals(COV, np.array(self.RES, float), R, REF, self.S ** 2 - 4,
+                                                    self.warmup_frames)
         frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
@@ -1002,6 +1051,7 @@ class FeatureTracker(FrameTracker):
                         residual_gate=self.residual_gate, reference_updates=[int(v) for v in tr.n_updates],
                         repeated_frames=int(tr.n_repeats),
                         reference_updates_undone=[int(v) for v in undone],
+                        sigma_raised_samples=[int(v) for v in raised],
                         drift_free_fraction=_drift_free_fraction(R, REF),
                         elapsed_s=time.perf_counter() - self.t_start)
         if tr.n_repeats > 0.1 * len(self.frames):
