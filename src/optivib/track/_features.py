@@ -794,7 +794,7 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
-def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, n_warmup: int) -> np.ndarray:
+def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, warmup: np.ndarray) -> np.ndarray:
     """Covariances of samples whose residual is too small for an independent picture, raised in place to
     the point's typical residual; the samples raised, per point.
 
@@ -814,11 +814,11 @@ def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, n_warmup: int
     decile's variance.  Samples on an updated template (their covariance carries the update's) are left
     as they are.
     """
-    n_f, n = RES.shape
+    n = RES.shape[1]
     on_ref = (R == Reason.OK) & (REF == -1) & np.isfinite(RES)
-    ref = on_ref.copy()
-    if n_f > n_warmup:
-        ref[:n_warmup] = False
+    ref = on_ref & ~np.asarray(warmup, bool)[:, None]  # ``warmup``: per sample, a frame of the templates
+    if not ref.any():
+        ref = on_ref  # a record of warm-up frames only
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         level = np.nanpercentile(np.where(ref, RES, np.nan), 10, axis=0)  # (n,)
@@ -977,6 +977,7 @@ class FeatureTracker(FrameTracker):
         n = len(centres)
         tr = self.tr = _Tracker(img0, centres, S, self.fb_threshold_px, self.prefilter_sigma_px, self.residual_gate)
         self.reference_frame = int(first.index)
+        self.last_warmup_frame = int(frames[-1].index)  # the frames averaged into the templates end here
         # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
         self.count = np.ones(n)
         if len(frames) > 1:
@@ -1038,7 +1039,7 @@ class FeatureTracker(FrameTracker):
         REF = np.array(self.REF)
         undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s), self.frames)
         raised = _raise_implausibly_small_residuals(COV, np.array(self.RES, float), R, REF, self.S ** 2 - 4,
-                                                    self.warmup_frames)
+                                                    np.array(self.frames) <= self.last_warmup_frame)
         frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
