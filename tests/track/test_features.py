@@ -340,5 +340,7 @@ def test_frames_repeating_the_template_picture_keep_an_honest_sigma():
     assert np.nanmin(tr.point_sigma_px[copies]) >= 0.5 * np.nanmedian(tr.point_sigma_px)
     # ~20 points x 5 copies x 2 axes of N(0, 1): |z| > 4.5 has a chance of 1e-3 among all of them
     assert np.nanmax(np.abs(err[copies] / sig[copies])) < 4.5
-    z = (err / sig)[tr.point_valid]
+    # frame 0 is the reference: its displacement is 0 by definition, with sigma 0 where it alone makes a
+    # point's template (frames registered against it that misfit are not averaged in)
+    z = (err / sig)[1:][tr.point_valid[1:]]
     assert 0.8 <= np.std(z) <= 1.25

@@ -794,37 +794,44 @@ def _target_tracks(name, idx, frames, times, ref, P, COV, R, truncated, msg, set
                   kind="features")
 
 
-def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, warmup: np.ndarray) -> np.ndarray:
+def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: float, warmup: np.ndarray, in_template: np.ndarray,
+                                       n_averaged: np.ndarray) -> np.ndarray:
     """Covariances of samples whose residual is too small for an independent picture, raised in place to
     the point's typical residual; the samples raised, per point.
 
     A sample's covariance is its registration residual's variance times the inverse Gauss-Newton matrix,
     so a window that repeats the template's picture has a residual near 0 and a sigma near 0.  That
     happens: a codec that skips the first frames of a small motion (H.264 copies the macroblocks; the
-    points' sigma was 1e-9 px, std(error/sigma) 3.7e5), duplicated frames of a frame-rate conversion,
-    and the warm-up frames averaged into the template (their residual has ``1 - 1/m`` of the noise
-    variance of ``m`` averaged frames, not ``1 + 1/m``).  Such a sample measures nothing new against
-    the template, and its error is the template's own plus what the codec left out.  Its residual is
-    compared with the lower decile of the point's residuals over the record's samples on the reference
-    template after the warm-up (not the median: the residual also holds the template's misfit at other
-    sub-pixel phases, which the samples near the template's phase lack; with the median, right sigmas
-    of an aliased record were raised: std(error/sigma) 0.84 -> 0.77 at fill factor 25 %, noise 1).  An independent picture's
-    residual variance is the noise's times chi-square(``dof``)/``dof``, below ``1 - 4 sqrt(2 / dof)`` of
-    it with a probability under 1e-4; a sample below that fraction of the decile's variance is given the
-    decile's variance.  Samples on an updated template (their covariance carries the update's) are left
-    as they are.
+    points' sigma was 1e-9 px, std(error/sigma) 3.7e5), duplicated frames of a frame-rate conversion.
+    Such a sample measures nothing new against the template, and its error is the template's own plus
+    what the codec left out.
+
+    Its residual is compared with the lower decile of the point's residuals over the record's samples on
+    the reference template after the warm-up (not the median: the residual also holds the template's
+    misfit at other sub-pixel phases, which the samples near the template's phase lack; with the median,
+    right sigmas of an aliased record were raised: std(error/sigma) 0.84 -> 0.77 at fill factor 25 %,
+    noise 1).  An independent picture's residual variance is the noise's times chi-square(``dof``)/``dof``
+    (``dof``: independent noise samples in the window), below ``1 - 4 sqrt(2 / dof)`` of it with a
+    probability under 1e-4; a sample below that fraction of the decile's variance is given the decile's
+    variance.  ``warmup`` (per frame) marks the warm-up frames, left out of the decile; ``in_template``
+    (per frame and point) those of them averaged into the point's template, one of its ``m``
+    (``n_averaged``, per point): such a sample's residual, and its error against the template, have
+    ``(1 - 1/m) / (1 + 1/m)`` of an independent frame's variance, so its floor and the variance it is
+    raised to are scaled by that (0 for the template's only frame, whose displacement is 0 exactly).
+    Samples on an updated template (their covariance carries the update's) are left as they are.
     """
     n = RES.shape[1]
     on_ref = (R == Reason.OK) & (REF == -1) & np.isfinite(RES)
-    ref = on_ref & ~np.asarray(warmup, bool)[:, None]  # ``warmup``: per sample, a frame of the templates
+    ref = on_ref & ~np.asarray(warmup, bool)[:, None]
     if not ref.any():
         ref = on_ref  # a record of warm-up frames only
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         level = np.nanpercentile(np.where(ref, RES, np.nan), 10, axis=0)  # (n,)
-    floor2 = (1.0 - 4.0 * np.sqrt(2.0 / max(int(dof), 1))) * level ** 2
+    m = np.maximum(np.asarray(n_averaged, float), 1.0)
+    expected = np.where(in_template, ((1.0 - 1.0 / m) / (1.0 + 1.0 / m))[None, :], 1.0) * level[None, :] ** 2
     with np.errstate(invalid="ignore"):
-        low = on_ref & (RES ** 2 < floor2[None, :])
+        low = on_ref & (RES ** 2 < (1.0 - 4.0 * np.sqrt(2.0 / max(float(dof), 2.0))) * expected)
     if not low.any():
         return np.zeros(n, np.int64)
     # the covariance per unit residual variance (the inverse Gauss-Newton matrix over the gain squared):
@@ -835,9 +842,9 @@ def _raise_implausibly_small_residuals(COV, RES, R, REF, dof: int, warmup: np.nd
         usable = on_ref & (RES > 1e-6 * level[None, :])
         med = np.nanmedian(np.where(usable[..., None, None], unit, np.nan), axis=0)
     own = low & usable
-    COV[own] = unit[own] * (level ** 2)[np.nonzero(own)[1], None, None]
+    COV[own] = unit[own] * expected[own][:, None, None]
     other = low & ~usable
-    COV[other] = med[np.nonzero(other)[1]] * (level ** 2)[np.nonzero(other)[1], None, None]
+    COV[other] = med[np.nonzero(other)[1]] * expected[other][:, None, None]
     return low.sum(axis=0)
 
 
@@ -980,6 +987,7 @@ class FeatureTracker(FrameTracker):
         self.last_warmup_frame = int(frames[-1].index)  # the frames averaged into the templates end here
         # -- warm-up: average the first frames (registered to frame 0) into each point's reference window
         self.count = np.ones(n)
+        self.in_template = {int(first.index): np.ones(n, bool)}  # per warm-up frame: averaged into each template
         if len(frames) > 1:
             acc = tr.tpl.patches_from(img0)
             pred = np.zeros((n, 2))
@@ -996,6 +1004,7 @@ class FeatureTracker(FrameTracker):
                 back, used = _resample_back(im, tr.tpl, out.p, out.gain, out.offset, ok)
                 acc[used] += back[used]
                 self.count += used
+                self.in_template[int(fr.index)] = np.asarray(used, bool).copy()
             tr.set_templates(acc / self.count[:, None, None])
             tr.gain[:] = 1.0
             tr.offset[:] = 0.0
@@ -1038,8 +1047,13 @@ class FeatureTracker(FrameTracker):
         P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
         REF = np.array(self.REF)
         undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s), self.frames)
-        raised = _raise_implausibly_small_residuals(COV, np.array(self.RES, float), R, REF, self.S ** 2 - 4,
-                                                    np.array(self.frames) <= self.last_warmup_frame)
+        # independent noise samples in a window: its pixels, fewer where the pre-filter correlates them
+        dof = (self.S ** 2 - 4) / max(1.0, 4.0 * np.pi * self.prefilter_sigma_px ** 2)
+        none = np.zeros(len(ref), bool)
+        raised = _raise_implausibly_small_residuals(COV, np.array(self.RES, float), R, REF, dof,
+                                                    np.array(self.frames) <= self.last_warmup_frame,
+                                                    np.array([self.in_template.get(f, none) for f in self.frames]),
+                                                    count)
         frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
