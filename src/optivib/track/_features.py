@@ -1047,14 +1047,14 @@ class FeatureTracker(FrameTracker):
         P, COV, R = np.array(self.Ps), np.array(self.COVs), np.array(self.Rs, dtype=np.int64)
         REF = np.array(self.REF)
         undone = _undo_needless_updates(P, COV, R, REF, np.array(self.P0s), np.array(self.C0s), self.frames)
+        RES = np.array(self.RES, float)
+        frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         # independent noise samples in a window: its pixels, fewer where the pre-filter correlates them
         dof = (self.S ** 2 - 4) / max(1.0, 4.0 * np.pi * self.prefilter_sigma_px ** 2)
         none = np.zeros(len(ref), bool)
-        raised = _raise_implausibly_small_residuals(COV, np.array(self.RES, float), R, REF, dof,
-                                                    np.array(self.frames) <= self.last_warmup_frame,
+        raised = _raise_implausibly_small_residuals(COV, RES, R, REF, dof, frames_a <= self.last_warmup_frame,
                                                     np.array([self.in_template.get(f, none) for f in self.frames]),
                                                     count)
-        frames_a, times_a = np.array(self.frames, np.int64), np.array(self.times, np.float64)
         settings = dict(method="features", rois=None if rois is None else [list(map(float, r)) for r in rois],
                         points_xy=None if points_xy is None else ref.tolist(), max_points=int(self.max_points),
                         quality_level=float(self.quality_level), min_distance_px=float(self.min_distance_px),
@@ -1077,7 +1077,7 @@ class FeatureTracker(FrameTracker):
         sig = np.sqrt(np.trace(COV, axis1=2, axis2=3) / 2.0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            level = np.nanmedian(np.where(R == Reason.OK, np.array(self.RES, float), np.nan), axis=0)
+            level = np.nanmedian(np.where(R == Reason.OK, RES, np.nan), axis=0)
         # a template averaged from k frames leaves residual noise sqrt(1 + 1/k) times the frame's: make it comparable
         level = level / np.sqrt(1.0 + 1.0 / count)
         # the residual of a clean window is the image noise: the lower decile over the points is that floor

@@ -280,7 +280,9 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v, compared: int = 1) -> _AxisF
     B = _spline_basis(k, dk)
     F = basis.design(u, v)
     a, cov, r1, m1 = _solve(B, F, x, w)
-    _, _, r0, m0 = _solve(B, np.zeros((x.size, 0)), x, w)
+    # on the time spline alone, one factorisation: the motion's residual (column 0) and the terms' (the rest)
+    _, _, R0, m0 = _solve(B, np.zeros((x.size, 0)), np.column_stack([x, F]), w)
+    r0, Z = R0[:, 0], R0[:, 1:]
     chi1, chi0 = float(r1 @ r1), float(r0 @ r0)
     dof = x.size - m1
     if dof <= 10 or chi1 <= 0:
@@ -288,7 +290,6 @@ def _fit_axis(k, x, s, x_ref, dk, basis: _Basis, v, compared: int = 1) -> _AxisF
     # the reported sigma may be off by a factor: the coefficients' covariance uses the scatter, and its
     # correlation in time along the fitted function (a codec's error persists over frames)
     scale = chi1 / dof
-    Z = _solve(B, np.zeros((x.size, 0)), F, w)[2]  # the terms' weighted residuals on the time spline alone
     inflation = _correlation_inflation(r1, Z, a)
     fstat = ((chi0 - chi1) / max(m1 - m0, 1)) / (scale * inflation)
     p = float(stats.f.sf(fstat, max(m1 - m0, 1), dof))
