@@ -337,6 +337,9 @@ def test_frames_repeating_the_template_picture_keep_an_honest_sigma():
     err = err - np.nanmean(err, axis=0)  # about each point's datum (the template's own error)
     sig = tr.point_sigma_px[..., None]
     copies = slice(1, 1 + n_copies)
+    # a copy is raised to the lower decile of the residual (about 0.9 of the median for white noise), times
+    # sqrt((1 - 1/m) / (1 + 1/m)) >= 0.84 where it was averaged into the template (m >= 6 here): >= 0.5 holds
+    # with margin, and the copies' sigma before the floor was 1e-6 of the median
     assert np.nanmin(tr.point_sigma_px[copies]) >= 0.5 * np.nanmedian(tr.point_sigma_px)
     # ~20 points x 5 copies x 2 axes of N(0, 1): |z| > 4.5 has a chance of 1e-3 among all of them
     assert np.nanmax(np.abs(err[copies] / sig[copies])) < 4.5
