@@ -76,6 +76,9 @@ _FAST_STEP_PX = 0.5
 # depends on the previous frames only through these rounded values, so a chunk of the recording that starts a
 # few frames early reaches the serial run's state bit for bit (optivib.scaleout)
 _START_PX, _START_GAIN, _START_OFFSET = 2.0 ** -5, 2.0 ** -10, 2.0 ** -4
+# warm-up frames within this of the pixel grid (per axis) are averaged to measure the edges: their spread
+# adds at most 0.15^2 / 2 px^2 to an edge's variance (0.29 -> 0.30 px for an unblurred edge, 0.757 -> 0.762 px)
+_EDGE_REST_PX = 0.15
 
 
 def _rounded(x, step: float):
@@ -307,13 +310,15 @@ class _Tracker:
               & (self.pt_y0 + 2 * self.half + 1 <= self.t_shape[0] - _PAD))
         if not ok.all():
             raise OptivibError("marker too close to the image border to track its corners")
+        # the edges measured on frame 0 size the pre-filter (the warm-up registers with it); once the
+        # warm-up has averaged an unfiltered template, measure_edges measures them again there
         self.edge_phase_coherence = edge_phase_coherence(self.T)
         if prefilter_sigma_px == "auto":
-            self.edge_sigma_px = _edge_sigma_px(self.T)
+            self.edge_sigma_px = self.prefilter_edge_sigma_px = _edge_sigma_px(self.T)
             self.prefilter = float(np.sqrt(max(0.0, _blur_target_px(self.edge_sigma_px) ** 2
                                                - self.edge_sigma_px ** 2)))
         else:
-            self.edge_sigma_px = float("nan")
+            self.edge_sigma_px = self.prefilter_edge_sigma_px = float("nan")
             self.prefilter = float(prefilter_sigma_px)
         # "auto": every frame is also registered without the pre-filter, and the record decides which of
         # the two to report (optivib.track._prefilter); a pre-filter given by the caller is kept
@@ -378,6 +383,33 @@ class _Tracker:
         """Use ``T`` (not low-passed) as the reference template of the registration without the pre-filter."""
         self.C_raw = spline_coefficients(T)
         self._cache_tu, self._cache_cu, self._cache_pu = PhaseCache(), PhaseCache(), PhaseCache()
+
+    def shifted_back(self, img: np.ndarray, org: np.ndarray, res: _FrameResult) -> tuple[np.ndarray, np.ndarray] | None:
+        """The unfiltered template region of ``img`` moved back by the whole pixels of the estimated
+        displacement (no interpolation), photometrically normalised to the reference, and the sub-pixel
+        rest of the displacement, px; None where the region leaves the image."""
+        q = np.rint(res.target_p)
+        h, w = self.t_shape
+        x0, y0 = (int(v) for v in self.t_org + q - org)
+        if x0 < 0 or y0 < 0 or x0 + w > img.shape[1] or y0 + h > img.shape[0]:
+            return None
+        return (img[y0:y0 + h, x0:x0 + w].astype(np.float64) - res.offset) / res.gain, res.target_p - q
+
+    def measure_edges(self, T: np.ndarray) -> None:
+        """Measure the edge blur and the edges' phase coherence again on ``T``, the warm-up frames moved
+        back by whole pixels and averaged (those within ``_EDGE_REST_PX`` of the pixel grid), for the
+        record's locking bound and warnings.
+
+        Frame 0's measurement, which sized the pre-filter, reads sharper with noise: the fit follows the
+        strongest gradients, which noise raises where it steepens an edge (Gaussian optics of 0.76 px
+        total read 0.70 / 0.64 px at noise 2 / 4, a 25 % fill factor's 0.50 px 0.45 / 0.36 px), and the
+        a-priori locking bound ``exp(-2 pi^2 sigma^2) / pi`` grows sevenfold over that range.  No
+        interpolation enters the average: resampling a sharp edge by a sub-pixel shift blurs it (the
+        average of resampled frames reads an unblurred edge's 0.29 px as 0.34 px).
+        """
+        if np.isfinite(self.edge_sigma_px):
+            self.edge_sigma_px = _edge_sigma_px(T)
+        self.edge_phase_coherence = edge_phase_coherence(T)
 
     def resample_back(self, img: np.ndarray, org: np.ndarray, res: _FrameResult,
                       raw: bool = False) -> np.ndarray | None:
@@ -675,12 +707,17 @@ class CheckerboardTracker(FrameTracker):
         crops = [(f.index, f.t_s, np.asarray(f.image)[cy0:cy1, cx0:cx1].copy()) for f in frames]
         count = count_u = 1
         if len(crops) > 1:
-            acc, acc_u = tr.Tf.copy(), tr.T.copy()
+            acc, acc_u, acc_e = tr.Tf.copy(), tr.T.copy(), tr.T.copy()
+            count_e = 1  # frames in acc_e, the edges' measurement (measure_edges)
             p_prev = zero
             for i, t, im in crops[1:]:
                 res = tr.process(im, org, p_prev)
                 if res.valid:
                     p_prev = res.target_p
+                    back = tr.shifted_back(im, org, res)
+                    if back is not None and np.all(np.abs(back[1]) <= _EDGE_REST_PX):
+                        acc_e += back[0]
+                        count_e += 1
                     back = tr.resample_back(im, org, res)
                     if back is not None:
                         acc += back
@@ -692,6 +729,8 @@ class CheckerboardTracker(FrameTracker):
             tr._set_template(acc / count, filtered=True)
             if tr.shadow:
                 tr._set_raw_template(acc_u / count_u)
+            if count_e > 1:
+                tr.measure_edges(acc_e / count_e)
             log.debug("reference template: %d of %d frames averaged", count, len(crops))
         self.count, self.count_u = count, count_u
         lo, hi = np.percentile(tr.Tf, [1, 99])
@@ -813,6 +852,7 @@ class CheckerboardTracker(FrameTracker):
                         target_window_xywh_px=[int(tr.t_org[0]) + _PAD, int(tr.t_org[1]) + _PAD,
                                                int(tr.target_win[1]), int(tr.target_win[0])],
                         prefilter_sigma_px=0.0 if raw else tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
+                        prefilter_edge_sigma_px=tr.prefilter_edge_sigma_px,
                         edge_phase_coherence=[float(c) for c in tr.edge_phase_coherence],
                         reference_frame=self.reference_frame, elapsed_s=elapsed)
         n = tr.n

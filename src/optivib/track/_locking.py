@@ -58,14 +58,14 @@ When the record cannot measure the bias (a motion under 1.5 px, or not resolved)
 and ``settings["pixel_locking"]`` says so.  What then decides is the target's geometry: each edge's
 locking is a function of its own phase, so a target whose edges spread over the phases (a board turned
 a few degrees, or of 20.4 px squares) averages it out, by the factor :func:`edge_phase_coherence`
-measures on the template (1 when every edge sits at one phase).  A target whose measured edges are sharp
-(total edge blur < 0.5 px) gets the a-priori estimate :func:`a_priori_locking_px`, times that factor,
-added to its sigma, relative to the reference (``sqrt(2) A |sin(pi d)|``), with a warning that names
-it.  Processing after sampling (a discrete kernel, demosaicing) makes edges look blurred while the bias
+measures on the template (1 when every edge sits at one phase).  A target whose edge blur was measured
+gets the a-priori estimate :func:`a_priori_locking_px`, times that factor, added to its sigma, relative
+to the reference (``sqrt(2) A |sin(pi d)|``; negligible for edges blurred beyond 0.6 px), with a warning
+that names it where it adds more than 4 % to sigma.  Processing after sampling (a discrete kernel, demosaicing) makes edges look blurred while the bias
 stays large; no frame and no small motion can show it (any set of samples of an edge at one phase fits
 some smooth edge, and stretching that edge around each sample changes the motion's scale, not the
 frames).  So where a motion under 1.5 px meets edges that sit at one phase (coherence > 0.5) and look
-sharper than a total edge blur of 1 px, a warning says that the locking is neither measured nor averaged
+sharper than a total edge blur of 1 px, and the a-priori estimate is too small to be warned of, a warning says that the locking is neither measured nor averaged
 out and that sigma assumes band-limited optics.  A motion over many pixels that the spline cannot follow
 meets the locking as an error of a few mpx at most, not as a bias of a few per cent of the motion: an
 info line says that nothing was removed.
@@ -245,7 +245,8 @@ class _AxisFit:
 
 _PHASES = np.linspace(0.0, 2.0, 201)
 _NOT_SIGNIFICANT = "no significant pixel locking"
-_SHARP_EDGE_PX = 0.5
+# the a-priori bound is said in a warning where it adds more than this to sigma (in quadrature: 4 %)
+_NOTABLE_BOUND = 0.3
 #: total edge blur (optics and pixel, as a Gaussian sigma) under which a sampled edge aliases enough to
 #: bias sub-pixel shifts (the checkerboard's anti-aliasing filter aims at it)
 ALIASING_EDGE_PX = 1.0
@@ -478,7 +479,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     the fitted amplitude (half the peak-to-peak of the phase function, px), the F test's p-value,
     whether the correction was applied, the spline's knot spacing (frames) and the RMS of the
     systematic sigma added; ``settings["systematic_px"]`` the RMS systematic term per axis (0 when
-    nothing was removed, NaN when the bias could not be measured).  ``edge_sigma_px``: the target's
+    nothing was removed; the a-priori bound's when the bias could not be measured; NaN when it could not
+    be measured and no edge blur was given).  ``edge_sigma_px``: the target's
     measured total edge blur, for the a-priori bound when the bias cannot be measured;
     ``phase_coherence``: per axis, how much of one edge's locking survives in the target's estimate
     (:func:`edge_phase_coherence`; None: all of it), which scales that bound.
@@ -559,8 +561,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     if phase_coherence is not None:
         info["edge_phase_coherence"] = [float(c) for c in coh]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-    bounded = []  # the axes given the a-priori bound, as said in the warning
-    if unmeasured and known_blur and edge_sigma_px < _SHARP_EDGE_PX:
+    bounded = []  # the axes whose a-priori bound is large enough to be said in the warning
+    if unmeasured and known_blur:
         how = f"edge blur {edge_sigma_px:.2f} px"
         if phase_coherence is not None:
             how += ", edge phase coherence " + "/".join(f"{coh[ax]:.2f}" for ax in unmeasured)
@@ -569,20 +571,24 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
             # displacement d under half a pixel, its largest value sqrt(2) A beyond
             var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(D[tv, ax]), 0.5)) ** 2
+            sig2 = np.median(C[tv, ax, ax])
             C[tv, ax, ax] += var
             sys_rms[ax] = float(np.sqrt(var.mean()))
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-            bounded.append(f"{'xy'[ax]}: up to {amp:.2g} px")
-        said = "; ".join(bounded) + f" ({how})"
-        info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
-        log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
-                    "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added to "
-                    "sigma - %s", tracks.target, span, said)
+            if var.mean() > _NOTABLE_BOUND ** 2 * sig2:
+                bounded.append(ax)
+        if bounded:
+            said = "; ".join(f"{'xy'[ax]}: up to {axes[ax]['bound_amplitude_px']:.2g} px" for ax in bounded)
+            said += f" ({how})"
+            info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
+            log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
+                        "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added "
+                        "to sigma - %s", tracks.target, span, said)
     # small motions only: one over many pixels that the spline cannot follow meets the locking as an error
     # of a few mpx at most, not as a bias of a few per cent of the motion (that is left to the info line)
     coherent = [ax for ax in unmeasured if phase_coherence is not None and coh[ax] > _COHERENT
-                and axes[ax]["span_px"] < _MIN_PERIODS]  # 1.5 periods of the 1 px harmonics
-    if coherent and known_blur and _SHARP_EDGE_PX <= edge_sigma_px < ALIASING_EDGE_PX:
+                and axes[ax]["span_px"] < _MIN_PERIODS and ax not in bounded]  # 1.5 periods of the 1 px harmonics
+    if coherent and known_blur and edge_sigma_px < ALIASING_EDGE_PX:
         # edges that look blurred enough for the a-priori bound to be negligible, all at one phase: the
         # locking neither averages out over the edges nor shows in the record, and a camera that filtered
         # after sampling (a discrete kernel, demosaicing) can have a large one (see the module docstring)
