@@ -392,3 +392,27 @@ def test_h264_sigma_raised_to_the_record_scatter():
     after = _case("checkerboard", "h264crf18+gauss0.7", "large", 2.0)
     assert np.all(before.honesty > 5.0)
     assert np.all(after.honesty < 1.5) and np.all(after.honesty > HONESTY[0]), after
+
+
+def test_the_bound_reads_the_edges_on_the_warm_up_average_not_on_noisy_frame_0():
+    """Frame 0's edge fit follows the strongest gradients, which noise steepens: a 25 % fill factor's edges
+    (total blur 0.505 px) read 0.36 px at noise 4, and the a-priori bound grows sevenfold.  Measured again on
+    the warm-up frames moved back by whole pixels and averaged, they read the noise-free value."""
+    from optivib.io import Frame
+    from optivib.synth._optics import render_model, small_motion
+    from optivib.track import CheckerboardTracker
+
+    scene, model = BoardScene((64.37, 63.71)), ImageModel("fill25", blur_sigma_xy_px=(0.5, 0.5), fill_factor=0.25)
+    off = small_motion(30, 60.0)
+    got = []
+    for noise, seed in ((0.0, 0), (4.0, 0), (4.0, 1), (4.0, 2)):
+        frames = render_model(scene, model, (128, 128), off, noise_sigma=noise, seed=seed)
+        t = CheckerboardTracker((3, 3))
+        t.start([Frame(index=k, t_s=k / 60.0, image=f) for k, f in enumerate(frames)])
+        got.append((t.tr.edge_sigma_px, t.tr.prefilter_edge_sigma_px))
+    clean = got[0][0]
+    assert abs(clean - 0.505) < 0.01, clean  # the 30 frames' spread within 0.15 px of the grid: + < 0.01 px
+    for avg, first in got[1:]:
+        # noise 4 on the average of ~30 frames: about 0.7 grey levels, the fit's scatter ~0.01 px (measured
+        # 0.499 mean of three seeds); frame 0 alone reads 0.36 (0.05 px scatter)
+        assert abs(avg - clean) < 0.03 and first < avg, (avg, first, clean)
