@@ -38,7 +38,9 @@ def _video_offset(sim_t0_s, log) -> float:
 def test_record_rates_turn_tilt_and_distance(tmp_path):
     from optivib.totalstation import connect, record_station
 
-    turn_at, tilt_at = 0.62, 0.75  # the tilt at a 4 Hz compensator update
+    # the tilt at a 4 Hz compensator update; both events late enough on the simulator's clock that a
+    # handshake slowed by a loaded machine (0.54 s seen on 2 busy cores) still starts the log before them
+    turn_at, tilt_at = 0.87, 1.0
     sc = SimScenario(hz_rad=6.2831, v_rad=1.52, angle_noise_rad=0.3 * ARCSEC_RAD, turn_at_s=turn_at,
                      turn_hz_rad=20 * ARCSEC_RAD, tilt_noise_rad=0.1 * ARCSEC_RAD, tilt_at_s=tilt_at,
                      tilt_cross_rad=6 * ARCSEC_RAD, slope_distance_m=87.5, distance_noise_m=0.001)
@@ -82,7 +84,7 @@ def test_record_rates_turn_tilt_and_distance(tmp_path):
     ts = log.t_s[log.angle_mask]
     inside = (stab.log_t_s >= ts[0]) & (stab.log_t_s <= ts[-1])
     assert np.array_equal(stab.covered, inside) and ts[-1] - ts[0] > 1.2 - 3 * PERIOD
-    assert stab.t_s[stab.covered][0] < 0.5  # started before the turn and the tilt checked below
+    assert stab.t_s[stab.covered][0] < 0.75  # started before the turn and the tilt checked below
     assert abs(stab.first_turned_s - turn_at) <= PERIOD
     assert not stab.turned[tv < turn_at - PERIOD].any()
     late = (tv > turn_at + PERIOD) & stab.covered
@@ -91,7 +93,7 @@ def test_record_rates_turn_tilt_and_distance(tmp_path):
     assert abs(stab.first_tilted_s - tilt_at) <= PERIOD
     assert stab.tilted[(tv > tilt_at + PERIOD) & stab.covered].all()
     assert not stab.tilted[tv < tilt_at - PERIOD].any()
-    assert not stab.stable[tv > tilt_at + PERIOD].any() and stab.stable[(tv < 0.5) & stab.covered].all()
+    assert not stab.stable[tv > tilt_at + PERIOD].any() and stab.stable[(tv < 0.75) & stab.covered].all()
     # Hz of 6.2831 rad plus 20": across 2 pi, unwrapped
     assert np.nanmax(np.abs(stab.dhz_rad)) < 30 * ARCSEC_RAD
 
