@@ -166,7 +166,8 @@ def test_small_motion_is_not_observable_and_said_so(caplog):
     # the bound is still in sigma, where it is negligible (1e-6 px): no threshold on the edge blur decides
     amp = a_priori_locking_px(0.8)
     extra = out.target_cov_px2[:, 0, 0] - tr.target_cov_px2[:, 0, 0]
-    np.testing.assert_allclose(extra, 2 * amp ** 2 * np.sin(np.pi * np.abs(meas[:, 0])) ** 2, rtol=0, atol=1e-20)  # (cancellation in a variance of 1e-6 px^2)
+    # atol: the cancellation of subtracting two variances of 1e-6 px^2
+    np.testing.assert_allclose(extra, 2 * amp ** 2 * np.sin(np.pi * np.abs(meas[:, 0])) ** 2, rtol=0, atol=1e-20)
     assert out.settings["systematic_px"][0] == pytest.approx(np.sqrt(extra.mean())) and amp < 2e-6
 
 

@@ -61,12 +61,13 @@ a few degrees, or of 20.4 px squares) averages it out, by the factor :func:`edge
 measures on the template (1 when every edge sits at one phase).  A target whose edge blur was measured
 gets the a-priori estimate :func:`a_priori_locking_px`, times that factor, added to its sigma, relative
 to the reference (``sqrt(2) A |sin(pi d)|``; negligible for edges blurred beyond 0.6 px), with a warning
-that names it where it adds more than 4 % to sigma.  Processing after sampling (a discrete kernel, demosaicing) makes edges look blurred while the bias
-stays large; no frame and no small motion can show it (any set of samples of an edge at one phase fits
-some smooth edge, and stretching that edge around each sample changes the motion's scale, not the
-frames).  So where a motion under 1.5 px meets edges that sit at one phase (coherence > 0.5) and look
-sharper than a total edge blur of 1 px, and the a-priori estimate is too small to be warned of, a warning says that the locking is neither measured nor averaged
-out and that sigma assumes band-limited optics.  A motion over many pixels that the spline cannot follow
+that names it where it adds more than 4 % to sigma.  Processing after sampling (a discrete kernel,
+demosaicing) makes edges look blurred while the bias stays large; no frame and no small motion can show
+it (any set of samples of an edge at one phase fits some smooth edge, and stretching that edge around
+each sample changes the motion's scale, not the frames).  So where a motion under 1.5 px meets edges
+that sit at one phase (coherence > 0.5) and look sharper than a total edge blur of 1 px, and the
+a-priori estimate is too small to be warned of, a warning says that the locking is neither measured nor
+averaged out and that sigma assumes band-limited optics.  A motion over many pixels that the spline cannot follow
 meets the locking as an error of a few mpx at most, not as a bias of a few per cent of the motion: an
 info line says that nothing was removed.
 
@@ -580,7 +581,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         if bounded:
             said = "; ".join(f"{'xy'[ax]}: up to {axes[ax]['bound_amplitude_px']:.2g} px" for ax in bounded)
             said += f" ({how})"
-            info["warning"] = f"pixel locking not measurable from this record, its estimated bias added to sigma: {said}"
+            info["warning"] = ("pixel locking not measurable from this record, its estimated bias added to sigma: "
+                               + said)
             log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                         "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added "
                         "to sigma - %s", tracks.target, span, said)
