@@ -89,8 +89,8 @@ from scipy.interpolate import BSpline
 
 from ._result import Tracks
 
-__all__ = ["correct_pixel_locking", "a_priori_locking_px", "edge_phase_coherence", "ALIASING_EDGE_PX",
-           "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
+__all__ = ["correct_pixel_locking", "a_priori_locking_px", "edge_phase_coherence", "registration_disagreement",
+           "ALIASING_EDGE_PX", "LOCKING_FREQS_PER_PX", "CROSS_FREQS_PER_PX"]
 
 log = logging.getLogger(__name__)
 
@@ -252,6 +252,14 @@ _NOTABLE_BOUND = 0.3
 #: bias sub-pixel shifts (the checkerboard's anti-aliasing filter aims at it)
 ALIASING_EDGE_PX = 1.0
 _COHERENT = 0.5  # edge phase coherence above which more than half of one edge's locking survives
+# How far the registrations with and without the anti-aliasing filter may disagree (per px of motion) on
+# optics the a-priori bound describes, in units of that bound's slope 2 pi A: the unfiltered registration
+# locks up to ~4 times the first alias on the image-model family's physical optics (fill factors 100-25 %,
+# anisotropic blur: raw slope 1.2-4.7 %, 2 pi A 0.3-1.2 %).  The bound falls so steeply with the edge
+# blur that the factor matters little: 3, 5 or 10 move the blur at which 1 % of disagreement contradicts
+# it only between 0.57 and 0.61 px.
+_MODEL_SLACK = 5.0
+_DISAGREE_SE = 3.0  # a disagreement is significant beyond this many of its standard errors
 
 
 def a_priori_locking_px(edge_sigma_px: float) -> float:
@@ -302,6 +310,38 @@ def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarr
         pos = np.nonzero(peak)[1] + 1.0 + np.clip(delta, -0.5, 0.5)
         w = ndimage.uniform_filter1d(g ** 2, 5, axis=1, mode="constant")[:, 1:-1][peak]  # the edge's energy
         out[ax] = float(np.abs(np.sum(w * np.exp(2j * np.pi * pos))) / np.sum(w))
+    return out
+
+
+def registration_disagreement(a: Tracks, b: Tracks) -> np.ndarray:
+    """How much two registrations of the same frames disagree in proportion to the motion, per axis:
+    ``[[slope, se], ...]`` (2, 2) - the slope of ``b - a`` against ``a``'s displacement (least squares
+    with an offset, over the frames valid in both) and its standard error (Newey-West, lags up to 10: a
+    codec's error persists over frames); NaN with fewer than 60 such frames.
+
+    Two estimators that lock to the pixel grid differently (a registration with and without an
+    anti-aliasing filter) see the same motion, so their difference holds their locking alone.  Over a
+    small motion the locking is a scale error, and the slope is the difference of the two scale errors:
+    no smooth fit of the motion shows either, but where they differ the camera aliases, and at least one
+    of them is off by half that.
+    """
+    va = np.asarray(a.target_valid, bool) & np.asarray(b.target_valid, bool)
+    A, B = np.asarray(a.target_dxy_px, float), np.asarray(b.target_dxy_px, float)
+    va &= np.all(np.isfinite(A), axis=1) & np.all(np.isfinite(B), axis=1)
+    out = np.full((2, 2), np.nan)
+    if va.sum() < _MIN_SAMPLES:
+        return out
+    for ax in range(2):
+        x = A[va, ax] - A[va, ax].mean()
+        d = B[va, ax] - A[va, ax]
+        sxx = float(x @ x)
+        if sxx <= 0:
+            continue
+        g = float(x @ (d - d.mean())) / sxx
+        z = x * (d - d.mean() - g * x)
+        L = min(_LAGS, z.size // 5)
+        S = float(z @ z) + sum(2.0 * (1.0 - j / (L + 1.0)) * float(z[:-j] @ z[j:]) for j in range(1, L + 1))
+        out[ax] = g, float(np.sqrt(max(S, float(z @ z)) / sxx ** 2))
     return out
 
 
@@ -473,7 +513,7 @@ def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
 
 
 def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
-                          phase_coherence=None, lower_sigma: bool = False) -> Tracks:
+                          phase_coherence=None, lower_sigma: bool = False, disagreement=None) -> Tracks:
     """The record's own pixel-locking bias removed from ``tracks`` (see the module docstring).
 
     ``settings["pixel_locking"]`` records, per axis: whether the phases were covered (``observable``),
@@ -487,6 +527,10 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     (:func:`edge_phase_coherence`; None: all of it), which scales that bound.
     ``lower_sigma``: the record's scatter may lower sigma too (trackers that measure every frame on
     its own, :attr:`~optivib.track._pipeline.FrameTracker.independent_frames`).
+    ``disagreement``: per axis, how much this registration and another of the same frames that locks
+    differently disagree per px of motion, ``[[slope, se], ...]`` (:func:`registration_disagreement`);
+    on a small motion that the record cannot measure, a disagreement the a-priori bound cannot explain
+    is put into sigma instead (see the module docstring).
     """
     k = np.asarray(tracks.frame, float)
     tv = np.asarray(tracks.target_valid, bool) & np.all(np.isfinite(tracks.target_dxy_px), axis=1)
@@ -562,30 +606,50 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     if phase_coherence is not None:
         info["edge_phase_coherence"] = [float(c) for c in coh]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)
-    bounded = []  # the axes whose a-priori bound is large enough to be said in the warning
-    if unmeasured and known_blur:
-        how = f"edge blur {edge_sigma_px:.2f} px"
-        if phase_coherence is not None:
-            how += ", edge phase coherence " + "/".join(f"{coh[ax]:.2f}" for ax in unmeasured)
-        for ax in unmeasured:
+    bounded = []  # the axes whose added bias is large enough to be said in the warning
+    how = f"edge blur {edge_sigma_px:.2f} px" if known_blur else ""
+    if known_blur and phase_coherence is not None:
+        how += ", edge phase coherence " + "/".join(f"{coh[ax]:.2f}" for ax in unmeasured)
+    said = []
+    for ax in unmeasured:
+        var, amp = np.zeros(int(tv.sum())), 0.0
+        if known_blur:
             amp = a_priori_locking_px(edge_sigma_px) * float(coh[ax])
             # the bias relative to the reference, RMS over its unknown phase: sqrt(2) A |sin(pi d)| for a
             # displacement d under half a pixel, its largest value sqrt(2) A beyond
             var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(D[tv, ax]), 0.5)) ** 2
-            sig2 = np.median(C[tv, ax, ax])
-            C[tv, ax, ax] += var
-            sys_rms[ax] = float(np.sqrt(var.mean()))
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-            if var.mean() > _NOTABLE_BOUND ** 2 * sig2:
-                bounded.append(ax)
-        if bounded:
-            said = "; ".join(f"{'xy'[ax]}: up to {axes[ax]['bound_amplitude_px']:.2g} px" for ax in bounded)
-            said += f" ({how})"
-            info["warning"] = ("pixel locking not measurable from this record, its estimated bias added to sigma: "
-                               + said)
-            log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
-                        "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added "
-                        "to sigma - %s", tracks.target, span, said)
+        text = f"{'xy'[ax]}: up to {amp:.2g} px"
+        g, se = (np.nan, np.nan) if disagreement is None else (float(v) for v in np.asarray(disagreement)[ax])
+        if np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS and coh[ax] > _COHERENT:
+            axes[ax].update(disagreement_per_px=g, disagreement_se_per_px=se)
+            # a small motion's locking is a scale error (a slope g): |g d| relative to the reference, at most
+            # that of a sinusoidal phase function of slope g (amplitude g / 2 pi) anywhere
+            var_g = np.minimum(np.abs(g * D[tv, ax]), abs(g) / np.pi) ** 2
+            if (abs(g) > _DISAGREE_SE * se and abs(g) > _MODEL_SLACK * 2.0 * np.pi * amp
+                    and var_g.mean() > var.mean()):
+                var = var_g
+                axes[ax].update(bound_from="the registrations with and without the anti-aliasing filter disagree "
+                                           f"by {100 * abs(g):.2g} % of the motion")
+                text = f"{'xy'[ax]}: {100 * abs(g):.2g} % of the displacement"
+        sig2 = np.median(C[tv, ax, ax])
+        C[tv, ax, ax] += var
+        if known_blur or var.any():
+            sys_rms[ax] = float(np.sqrt(var.mean()))
+        if var.mean() > _NOTABLE_BOUND ** 2 * sig2:
+            bounded.append(ax)
+            said.append(text + ("" if "%" in text else f" ({how})"))
+    if bounded:
+        disagree = any("%" in t for t in said)
+        said = "; ".join(said)
+        info["warning"] = "pixel locking not measurable from this record, its estimated bias added to sigma: " + said
+        log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
+                    "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added "
+                    "to sigma - %s%s", tracks.target, span, said,
+                    " (the target's edges sit at one sub-pixel phase, and the registrations with and without "
+                    "the anti-aliasing filter disagree that much per px of motion, more than band-limited optics "
+                    "allow: the camera aliases or filtered after sampling; turn the target a few degrees, or "
+                    "record a motion over every sub-pixel phase)" if disagree else "")
     # small motions only: one over many pixels that the spline cannot follow meets the locking as an error
     # of a few mpx at most, not as a bias of a few per cent of the motion (that is left to the info line)
     coherent = [ax for ax in unmeasured if phase_coherence is not None and coh[ax] > _COHERENT

@@ -170,13 +170,13 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
     results = [tr.finish(truncated, message) for tr in trackers]
     if not correct_locking:
         return results
-    from ._locking import correct_pixel_locking, log as locking_log
+    from ._locking import correct_pixel_locking, log as locking_log, registration_disagreement
     from ._prefilter import CapturedLog, choose_registration
 
-    def corrected(t, tr):
+    def corrected(t, tr, disagreement=None):
         return correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
                                      phase_coherence=t.settings.get("edge_phase_coherence"),
-                                     lower_sigma=tr.independent_frames)
+                                     lower_sigma=tr.independent_frames, disagreement=disagreement)
 
     out = []
     for tr, r in zip(trackers, results):
@@ -186,10 +186,13 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
             continue
         chosen = []
         for f_raw, u_raw in zip(r, alts):  # the locking messages of the record chosen only
+            # the two registrations lock differently: where a small motion hides their locking, their
+            # disagreement still shows it
+            dis = registration_disagreement(f_raw, u_raw)
             with CapturedLog(locking_log) as said_f:
-                f = corrected(f_raw, tr)
+                f = corrected(f_raw, tr, dis)
             with CapturedLog(locking_log) as said_u:
-                u = corrected(u_raw, tr)
+                u = corrected(u_raw, tr, dis)
             t, use_u = choose_registration(f_raw, u_raw, f, u)
             (said_u if use_u else said_f).replay()
             chosen.append(t)
