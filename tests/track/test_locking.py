@@ -14,7 +14,8 @@ import pytest
 from optivib.evaluate._psf import FPS_HZ, MOTIONS, _scene, crlb_px, psf_case
 from optivib.synth._optics import IMAGE_MODELS, BoardScene, ImageModel, clean_frames, model_jacobian
 from optivib.track import Reason, Tracks
-from optivib.track._locking import a_priori_locking_px, correct_pixel_locking, edge_phase_coherence
+from optivib.track._locking import (a_priori_locking_px, correct_pixel_locking, edge_phase_coherence,
+                                    registration_disagreement)
 
 MODELS = {m.name: m for m in IMAGE_MODELS}
 N = 240
@@ -171,6 +172,61 @@ def test_small_motion_is_not_observable_and_said_so(caplog):
     assert out.settings["systematic_px"][0] == pytest.approx(np.sqrt(extra.mean())) and amp < 2e-6
 
 
+def test_registration_disagreement_is_the_slope_of_the_difference():
+    """Two registrations of one small motion, one with a scale error of 3 % and an offset: the slope of their
+    difference is that scale error, within its standard error, and the standard error is that of the
+    difference's white noise (sqrt(2) mpx) over the motion's spread, within 15 % (the Newey-West sum over 10
+    lags of white noise: ~1/sqrt(600) relative per lag, so within a few % of the white value)."""
+    rng = np.random.default_rng(2)
+    t = np.arange(600) / 60.0
+    u = np.stack([0.15 * np.sin(2 * np.pi * 2 * t), 0.1 * np.sin(2 * np.pi * 3 * t)], axis=1)
+    a = _tracks(u + 0.001 * rng.standard_normal(u.shape), 0.001)
+    b = _tracks(1.03 * u + 0.002 + 0.001 * rng.standard_normal(u.shape), 0.001)
+    d = registration_disagreement(a, b)
+    se = np.sqrt(2) * 0.001 / (u.std(axis=0) * np.sqrt(600))
+    np.testing.assert_allclose(d[:, 1], se, rtol=0.15)
+    assert np.all(np.abs(d[:, 0] - 0.03) < 3 * d[:, 1]), d
+    few = dataclasses.replace(b, target_valid=np.arange(600) < 50)  # valid in both on 50 frames: too few
+    assert np.all(np.isnan(registration_disagreement(a, few)))
+
+
+def test_small_motion_disagreement_beyond_the_bound_is_put_into_sigma(caplog):
+    """Edges at one phase that look blurred (0.8 px: the a-priori bound is 1e-6 px) moving 0.15 px, and two
+    registrations that disagree by 2 % of the motion: that is beyond what band-limited optics allow, so sigma
+    holds it as a scale error, |g d| relative to the reference (at most g / pi, a sinusoidal phase function's
+    largest difference), and the warning names it.  Within the bound's slack (sharp edges, whose bound allows
+    it), insignificant, or on edges that spread over the phases, it is not used."""
+    t = np.arange(600) / 60.0
+    meas = np.stack([0.15 * np.sin(2 * np.pi * 2 * t), 0.1 * np.sin(2 * np.pi * 3 * t)], axis=1)
+    tr = _tracks(meas, 0.001)
+    dis = np.array([[0.02, 0.001], [0.0005, 0.001]])  # x: 20 standard errors; y: insignificant
+    with caplog.at_level(logging.WARNING):
+        out = correct_pixel_locking(tr, edge_sigma_px=0.8, phase_coherence=[1.0, 1.0], disagreement=dis)
+    axes = out.settings["pixel_locking"]["axes"]
+    extra = out.target_cov_px2[:, 0, 0] - tr.target_cov_px2[:, 0, 0]
+    # atol: the cancellation of subtracting two variances of 1e-6 px^2
+    np.testing.assert_allclose(extra, np.minimum(0.02 * np.abs(meas[:, 0]), 0.02 / np.pi) ** 2, rtol=1e-9,
+                               atol=1e-18)
+    assert axes[0]["disagreement_per_px"] == 0.02 and "disagree by 2 %" in axes[0]["bound_from"]
+    assert out.settings["systematic_px"][0] == pytest.approx(np.sqrt(extra.mean()))
+    assert "x: 2 % of the displacement" in out.settings["pixel_locking"]["warning"]
+    assert "disagree that much" in caplog.text and "turn the target a few degrees" in caplog.text
+    # y: insignificant, the negligible bound only (and no word of it)
+    amp = a_priori_locking_px(0.8)
+    extra_y = out.target_cov_px2[:, 1, 1] - tr.target_cov_px2[:, 1, 1]
+    np.testing.assert_allclose(extra_y, 2 * amp ** 2 * np.sin(np.pi * np.abs(meas[:, 1])) ** 2, rtol=0, atol=1e-20)
+    assert "y:" not in out.settings["pixel_locking"]["warning"].split(";")[0]
+    assert "along y" in out.settings["pixel_locking"]["warning"]  # ...but its edges at one phase are named
+    # sharp edges (0.35 px): the bound's slope 2 pi A = 1.6 %, x 5 = 8 % allows 2 %; the bound is used
+    sharp = correct_pixel_locking(tr, edge_sigma_px=0.35, phase_coherence=[1.0, 1.0], disagreement=dis)
+    ref = correct_pixel_locking(tr, edge_sigma_px=0.35, phase_coherence=[1.0, 1.0])
+    np.testing.assert_array_equal(sharp.target_cov_px2, ref.target_cov_px2)
+    # edges spread over the phases: the filtered registration's locking averages out far more than the
+    # unfiltered one's, so their disagreement says nothing of the record reported
+    spread = correct_pixel_locking(tr, edge_sigma_px=0.8, phase_coherence=[0.2, 0.2], disagreement=dis)
+    assert np.all(spread.target_cov_px2[:, 0, 0] - tr.target_cov_px2[:, 0, 0] < 1e-12)
+
+
 def test_motion_the_time_spline_cannot_follow_is_left_alone():
     """A vibration of 16 frames per cycle spanning ~1.6 px: the harmonics of position would take up the
     spline's misfit of the motion itself (a 15 % 'correction' of the amplitude); nothing is removed."""
@@ -246,13 +302,23 @@ def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):
     averages out, and the a-priori bound is scaled by the edges' phase coherence: sigma honest where the
     unscaled bound made it twice too large (fill factor 50 %: honesty 0.56 / 0.63 before).  On a board with
     every edge at one phase the locking of a camera that filtered after sampling is neither averaged out nor
-    observable, and the tracker says so."""
+    observable, and the tracker says so; the registrations with and without the anti-aliasing filter disagree
+    there (x / y by 3.5 / 1.7 % of the motion, the reported one's scale error 2.8 / 0.4 %), and sigma holds
+    that: std(e/sigma) 2.16 / 0.88 before, measured 1.04 / 0.61 (a bound: too large on y)."""
     case = _case("checkerboard", "fill50+gauss0.5", "small", 2.0, board_pitch_px=20.4)
     assert np.all(case.ratio <= RATIO_GOAL), case  # measured 1.34 / 1.35
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case  # measured 0.91 / 0.94
     with caplog.at_level(logging.WARNING):
-        _case("checkerboard", "area+discrete0.7", "small", 2.0)
+        case = _case("checkerboard", "area+discrete0.7", "small", 2.0)
     assert "sit at one sub-pixel phase" in caplog.text and "turn the target a few degrees" in caplog.text
+    assert "disagree that much" in caplog.text
+    assert HONESTY[0] <= case.honesty[0] <= HONESTY[1] and case.honesty[1] <= HONESTY[1], case
+    # band-limited optics: the two agree to 0.1 % and sigma is as it was (measured 0.99 / 0.95; 1.00 / 0.95)
+    with caplog.at_level(logging.WARNING):
+        caplog.clear()
+        case = _case("checkerboard", "gauss0.7", "small", 2.0)
+    assert "disagree" not in caplog.text
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 
 @pytest.mark.parametrize("motion", ["large", "small"])

@@ -259,6 +259,11 @@ _COHERENT = 0.5  # edge phase coherence above which more than half of one edge's
 # blur that the factor matters little: 3, 5 or 10 move the blur at which 1 % of disagreement contradicts
 # it only between 0.57 and 0.61 px.
 _MODEL_SLACK = 5.0
+# ... and in any case by this much: the unfiltered registration's own scale error on the family's
+# band-limited optics reaches 0.43 % (defocus; Gaussian 0.24 %, sharpened 0.36 %, JPEG 0.31 %), where the
+# filtered one's is under 0.4 % and the two disagree by 0.1-0.2 %; where the camera aliases they disagree by
+# 1.7-3.8 % (a discrete kernel after sampling, a colour lattice, fill factors)
+_MIN_DISAGREEMENT = 0.005
 _DISAGREE_SE = 3.0  # a disagreement is significant beyond this many of its standard errors
 
 
@@ -626,7 +631,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             # a small motion's locking is a scale error (a slope g): |g d| relative to the reference, at most
             # that of a sinusoidal phase function of slope g (amplitude g / 2 pi) anywhere
             var_g = np.minimum(np.abs(g * D[tv, ax]), abs(g) / np.pi) ** 2
-            if (abs(g) > _DISAGREE_SE * se and abs(g) > _MODEL_SLACK * 2.0 * np.pi * amp
+            if (abs(g) > _DISAGREE_SE * se and abs(g) > max(_MODEL_SLACK * 2.0 * np.pi * amp, _MIN_DISAGREEMENT)
                     and var_g.mean() > var.mean()):
                 var = var_g
                 axes[ax].update(bound_from="the registrations with and without the anti-aliasing filter disagree "
@@ -660,8 +665,9 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         # after sampling (a discrete kernel, demosaicing) can have a large one (see the module docstring)
         axs = "/".join("xy"[ax] for ax in coherent)
         cs = "/".join(f"{coh[ax]:.2f}" for ax in coherent)
-        info["warning"] = (f"pixel locking not measurable from this record and not averaged out over the edges "
-                           f"along {axs} (edge phase coherence {cs}): sigma assumes band-limited optics")
+        said = (f"pixel locking not measurable from this record and not averaged out over the edges along {axs} "
+                f"(edge phase coherence {cs}): sigma assumes band-limited optics")
+        info["warning"] = info["warning"] + "; " + said if "warning" in info else said
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y) and the "
                     "target's edges along %s sit at one sub-pixel phase (coherence %s), so it does not average "
                     "out over them either; sigma assumes band-limited optics (edge blur %.2f px), and a camera "
