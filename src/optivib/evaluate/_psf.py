@@ -17,7 +17,7 @@ over the points (RMS of the per-point ratios; honesty over all samples).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,12 +49,17 @@ class PsfCase:
     honesty: np.ndarray
     valid_fraction: float
     systematic_px: np.ndarray  # the tracker's own estimate of its remaining systematic error (run.json), per axis
+    # the slope of the error against the true displacement (a scale error; least squares with an offset), and
+    # the tracker's two registrations' disagreement per px of motion where it measured one (run.json), per axis
+    scale_error: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    disagreement_per_px: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
 
     def as_dict(self) -> dict:
         return {"tracker": self.tracker, "model": self.model, "motion": self.motion,
                 "noise_sigma": self.noise_sigma, "rms_px": self.rms_px.tolist(), "crlb_px": self.crlb_px.tolist(),
                 "ratio": self.ratio.tolist(), "honesty": self.honesty.tolist(),
-                "valid_fraction": self.valid_fraction, "systematic_px": self.systematic_px.tolist()}
+                "valid_fraction": self.valid_fraction, "systematic_px": self.systematic_px.tolist(),
+                "scale_error": self.scale_error.tolist(), "disagreement_per_px": self.disagreement_per_px.tolist()}
 
 
 def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, mask=None) -> np.ndarray:
@@ -73,16 +78,16 @@ def _scene(tracker: str, seed: int, board_pitch_px: float = 20.0):
     raise ValueError(f"tracker {tracker!r}: expected one of {', '.join(TRACKERS)}")
 
 
-def _track(tracker: str, frames: np.ndarray, correct_locking: bool = True):
+def _track(tracker: str, frames: np.ndarray, correct_locking: bool = True, **tracker_kw):
     from ..track import CheckerboardTracker, CircleTracker, FeatureTracker, run_trackers
 
     video = [Frame(index=k, t_s=k / FPS_HZ, image=np.ascontiguousarray(f)) for k, f in enumerate(frames)]
     if tracker == "checkerboard":
-        tr = CheckerboardTracker((3, 3))
+        tr = CheckerboardTracker((3, 3), **tracker_kw)
     elif tracker == "circle":
-        tr = CircleTracker(n_targets=1)
+        tr = CircleTracker(n_targets=1, **tracker_kw)
     else:
-        tr = FeatureTracker(points_xy=_POINTS_XY, window_px=_WINDOW_PX, group=False)
+        tr = FeatureTracker(points_xy=_POINTS_XY, window_px=_WINDOW_PX, group=False, **tracker_kw)
     return run_trackers(video, [tr], correct_locking=correct_locking)[0]
 
 
@@ -116,22 +121,23 @@ def target_errors(tracks, truth_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *, n_frames: int = 240,
              seed: int = 0, clean: np.ndarray | None = None, correct_locking: bool = True,
-             board_pitch_px: float = 20.0) -> PsfCase:
+             board_pitch_px: float = 20.0, tracker_kw: dict | None = None) -> PsfCase:
     """Render, track and score one case (``clean``: the noise-free frames, when already rendered;
     ``correct_locking``: remove the record's pixel-locking bias, as the trackers do by default;
     ``board_pitch_px``: the checkerboard's square, px - a whole number puts every edge at one sub-pixel
-    phase, the worst case; 20.4 spreads them over the pixel, as a real board's pitch does)."""
+    phase, the worst case; 20.4 spreads them over the pixel, as a real board's pitch does;
+    ``tracker_kw``: passed to the tracker, e.g. ``prefilter_sigma_px``)."""
     scene, shape = _scene(tracker, seed, board_pitch_px)
     offsets = MOTIONS[motion](n_frames, FPS_HZ)
     if clean is None:
         clean = clean_frames(scene, model, shape, offsets)
     frames = render_model(scene, model, shape, offsets, noise_sigma=noise_sigma, seed=seed, clean=clean,
                           fps_hz=FPS_HZ)
-    tracks = _track(tracker, frames, correct_locking)
+    tracks = _track(tracker, frames, correct_locking, **(tracker_kw or {}))
     truth = offsets - offsets[0]
     ks = np.unique(np.linspace(0, n_frames - 1, 8).round().astype(int))
     jac = [model_jacobian(scene, model, shape, offsets[k]) for k in ks]
-    ratios, errs_sig, rms_all, crlb_all, valid, sysm = [], [], [], [], [], []
+    ratios, errs_sig, rms_all, crlb_all, valid, sysm, scale, dis = [], [], [], [], [], [], [], []
     for tr, mask in zip(tracks, _masks(tracker, tracks, shape)):
         crlb = np.sqrt(np.mean([crlb_px(*j, noise_sigma, mask) ** 2 for j in jac], axis=0))
         e, z = target_errors(tr, truth)
@@ -142,8 +148,18 @@ def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *
         crlb_all.append(crlb)
         valid.append(tr.target_valid.mean())
         sysm.append(np.asarray(tr.settings.get("systematic_px", [np.nan, np.nan]), float))
+        scale.append([np.polyfit(truth[tr.target_valid, ax], e[:, ax], 1)[0] for ax in range(2)])
+        axes = tr.settings.get("pixel_locking", {}).get("axes", [{}, {}])
+        dis.append([float(a.get("disagreement_per_px", np.nan)) for a in axes])
     ratio = np.sqrt(np.mean(np.square(ratios), axis=0))
     honesty = np.concatenate(errs_sig).std(axis=0)
     return PsfCase(tracker, model.name, motion, float(noise_sigma), np.sqrt(np.mean(np.square(rms_all), axis=0)),
                    np.sqrt(np.mean(np.square(crlb_all), axis=0)), ratio, honesty, float(np.mean(valid)),
-                   np.nanmax(np.array(sysm), axis=0) if np.isfinite(sysm).any() else np.full(2, np.nan))
+                   np.nanmax(np.array(sysm), axis=0) if np.isfinite(sysm).any() else np.full(2, np.nan),
+                   np.mean(scale, axis=0), _nanmean(np.array(dis, float)))
+
+
+def _nanmean(a: np.ndarray) -> np.ndarray:
+    """Column means over the finite values, NaN for a column without any (no warning)."""
+    ok = np.isfinite(a)
+    return np.where(ok.any(axis=0), np.where(ok, a, 0.0).sum(axis=0) / np.maximum(ok.sum(axis=0), 1), np.nan)

@@ -71,6 +71,20 @@ averaged out and that sigma assumes band-limited optics.  A motion over many pix
 meets the locking as an error of a few mpx at most, not as a bias of a few per cent of the motion: an
 info line says that nothing was removed.
 
+One thing still shows the locking of a small motion where a tracker registers every frame twice (the
+checkerboard: with and without its anti-aliasing filter, :mod:`optivib.track._prefilter`): the two lock
+differently and see the same motion, so over a small motion the slope of their difference against the
+motion is the difference of their scale errors (:func:`registration_disagreement`).  On the family's
+band-limited optics they agree to 0.1-0.2 % of the motion; where the camera aliases they disagree by
+1.7-3.8 %.  On an axis whose edges sit at one phase, a disagreement that is significant (3 standard
+errors), beyond what the a-priori estimate allows (5 x its slope ``2 pi A``) and over 0.5 % is put into
+sigma as a scale error ``|g d|`` (at most ``g / pi``, a sinusoidal phase function's largest difference)
+and named in the warning.  It is a measured size, not the reported registration's own error: on the
+discrete kernel that is 2.8 / 0.4 % (x / y) where the two disagree by 3.5 / 1.7 %, on Bayer 3.4 / 5.9 %
+against 3.8 / 3.5 %.  Where the edges spread over the phases the filtered registration's locking averages
+out far more than the unfiltered one's (Bayer on a board of 20.4 px squares: they disagree by 4-5 % while
+the reported one is within 1.3 x its bound), and the disagreement is not used.
+
 References
 ----------
 J. Westerweel (1997). Fundamentals of digital particle image velocimetry. Meas. Sci. Technol. 8, 1379.

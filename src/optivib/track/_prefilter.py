@@ -23,7 +23,8 @@ motion cancels) does show the *extra* locking of the unfiltered one, and weighed
 the filter adds it chose well on the family's small motions (sharpened optics at 0.15 px: 1.12 against
 1.22 x the bound); but on the demo (a board filmed through H.264) it chose the unfiltered one, whose
 error was the larger (3.55 against 3.08 um RMS, 2.39 against 2.31 about the mean).  So a small motion
-keeps the filter.
+keeps the filter; the difference of the two sizes its sigma instead, where the camera aliases
+(:func:`~optivib.track._locking.registration_disagreement`).
 
 The unfiltered registration must also hold on (nearly) every frame the filtered one holds on.  The
 choice and its numbers are in ``settings["prefilter_choice"]``; the locking messages of the record not

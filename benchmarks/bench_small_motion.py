@@ -1,0 +1,78 @@
+"""A small motion on the checkerboard: what its pixel locking does, what the tracker can see of it.
+
+A motion of 0.15 px (:func:`optivib.synth._optics.small_motion`) never visits every sub-pixel phase, so the
+record cannot measure its locking (:mod:`optivib.track._locking`); over it the locking is a scale error.
+Per image model of the family (:data:`optivib.synth._optics.IMAGE_MODELS`) and anti-aliasing filter
+(``auto``: the tracker's own, sized from the edges; or a fixed sigma, px), on the whole-pixel board of
+``bench_accuracy.py --psf`` (every edge at one sub-pixel phase; ``--board-pitch 20.4`` spreads them): RMS/CRLB
+and std(error/sigma) (:func:`optivib.evaluate._psf.psf_case`, 240 frames, pixel-locking correction on), the
+reported estimate's scale error (the slope of its error against the true displacement), and the slope of
+the difference of the tracker's two registrations (with and without the filter; ``auto`` only), which it
+puts into sigma where the camera aliases (``pixel_locking.axes[].disagreement_per_px``).  x / y::
+
+    .venv/bin/python benchmarks/bench_small_motion.py [--noise 2] [--prefilter auto --prefilter 1.5 ...]
+                                                      [--model area+discrete0.7 ...] [--board-pitch 20.4]
+
+(~1 min per filter; writes ``bench_small_motion.json``, or ``bench_small_motion_board<pitch>.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+
+import numpy as np
+
+from _common import BENCH_DIR, format_table, metadata, write_json
+
+
+def _pair(a, scale: float = 1.0, fmt: str = "{:.2f}") -> str:
+    return " / ".join("-" if not np.isfinite(v) else fmt.format(scale * v) for v in a)
+
+
+def main(argv=None) -> int:
+    from optivib.evaluate._psf import psf_case
+    from optivib.synth._optics import IMAGE_MODELS
+
+    models = {m.name: m for m in IMAGE_MODELS}
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--noise", type=float, default=2.0, help="noise sigma, grey levels (default 2)")
+    ap.add_argument("--prefilter", action="append", help="'auto' or a sigma, px (repeatable; default auto)")
+    ap.add_argument("--model", action="append", choices=sorted(models), help="only this image model (repeatable)")
+    ap.add_argument("--board-pitch", type=float, default=20.0, help="the board's square, px (default 20)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    ap.add_argument("--json", default=None, help="output JSON (default benchmarks/bench_small_motion*.json)")
+    args = ap.parse_args(argv)
+    prefilters = []
+    for p in args.prefilter or ["auto"]:
+        try:
+            prefilters.append(p if p == "auto" else float(p))
+        except ValueError:
+            ap.error(f"--prefilter {p!r}: expected 'auto' or a sigma in px")
+    logging.disable(logging.WARNING)
+    t0 = time.perf_counter()
+    rows, cases = [], []
+    for name in args.model or list(models):
+        for pf in prefilters:
+            c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed,
+                         board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf})
+            cases.append(dict(c.as_dict(), prefilter=pf, board_pitch_px=args.board_pitch))
+            rows.append([name, pf if pf == "auto" else f"{pf:g}", _pair(c.ratio), _pair(c.honesty),
+                         _pair(c.scale_error, 100, "{:+.2f}"), _pair(c.disagreement_per_px, 100, "{:+.2f}")])
+            print(f"  {name} prefilter {pf}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(f"\ncheckerboard, 0.15 px motion, noise {args.noise:g}, squares of {args.board_pitch:g} px; x / y")
+    print(format_table(["image model", "filter", "RMS/CRLB", "std(e/sigma)", "scale error %",
+                        "registrations disagree %"], rows))
+    out = metadata("bench_small_motion", {k: str(v) for k, v in vars(args).items()})
+    out.update(elapsed_s=time.perf_counter() - t0, cases=cases)
+    path = args.json or BENCH_DIR / ("bench_small_motion.json" if args.board_pitch == 20.0
+                                     else f"bench_small_motion_board{args.board_pitch:g}.json")
+    write_json(path, out)
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
