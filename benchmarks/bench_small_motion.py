@@ -13,7 +13,7 @@ puts into sigma where the camera aliases (``pixel_locking.axes[].disagreement_pe
     .venv/bin/python benchmarks/bench_small_motion.py [--noise 2] [--prefilter auto --prefilter 1.5 ...]
                                                       [--model area+discrete0.7 ...] [--board-pitch 20.4]
 
-(~1 min per filter; writes ``bench_small_motion.json``, or ``bench_small_motion_board<pitch>.json``).
+(~1.5 min for three filters, most of it rendering the defocus model; writes ``bench_small_motion.json``, or ``bench_small_motion_board<pitch>.json``).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def _pair(a, scale: float = 1.0, fmt: str = "{:.2f}") -> str:
 
 
 def main(argv=None) -> int:
-    from optivib.evaluate._psf import psf_case
-    from optivib.synth._optics import IMAGE_MODELS
+    from optivib.evaluate._psf import FPS_HZ, MOTIONS, _scene, psf_case
+    from optivib.synth._optics import IMAGE_MODELS, clean_frames
 
     models = {m.name: m for m in IMAGE_MODELS}
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -54,9 +54,11 @@ def main(argv=None) -> int:
     logging.disable(logging.WARNING)
     t0 = time.perf_counter()
     rows, cases = [], []
+    scene, shape = _scene("checkerboard", 0, args.board_pitch)
     for name in args.model or list(models):
+        clean = clean_frames(scene, models[name], shape, MOTIONS["small"](240, FPS_HZ))  # once per model
         for pf in prefilters:
-            c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed,
+            c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed, clean=clean,
                          board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf})
             cases.append(dict(c.as_dict(), prefilter=pf, board_pitch_px=args.board_pitch))
             rows.append([name, pf if pf == "auto" else f"{pf:g}", _pair(c.ratio), _pair(c.honesty),
