@@ -80,7 +80,7 @@ band-limited optics they agree to 0.1-0.2 % of the motion; where the camera alia
 errors), beyond what the a-priori estimate allows (5 x its slope ``2 pi A``) and over 0.5 % is put into
 sigma as a scale error ``|g d|`` (at most ``g / pi``, a sinusoidal phase function's largest difference)
 and named in the warning.  It is a measured size, not the reported registration's own error: on the
-discrete kernel that is 2.8 / 0.4 % (x / y) where the two disagree by 3.5 / 1.7 %, on Bayer 3.4 / 5.9 %
+discrete kernel that is 2.8 / 0.4 % (x / y) where the two disagree by 3.6 / 1.7 %, on Bayer 3.4 / 5.9 %
 against 3.8 / 3.5 %.  Where the edges spread over the phases the filtered registration's locking averages
 out far more than the unfiltered one's (Bayer on a board of 20.4 px squares: they disagree by 4-5 % while
 the reported one is within 1.3 x its bound), and the disagreement is not used.
@@ -629,7 +629,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     how = f"edge blur {edge_sigma_px:.2f} px" if known_blur else ""
     if known_blur and phase_coherence is not None:
         how += ", edge phase coherence " + "/".join(f"{coh[ax]:.2f}" for ax in unmeasured)
-    said = []
+    said = {"bound": [], "disagreement": []}  # the axes said in the warning, by what sized their term
     for ax in unmeasured:
         var, amp = np.zeros(int(tv.sum())), 0.0
         if known_blur:
@@ -638,7 +638,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             # displacement d under half a pixel, its largest value sqrt(2) A beyond
             var = 2.0 * amp ** 2 * np.sin(np.pi * np.minimum(np.abs(D[tv, ax]), 0.5)) ** 2
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
-        text = f"{'xy'[ax]}: up to {amp:.2g} px"
+        text, kind = f"{'xy'[ax]}: up to {amp:.2g} px", "bound"
         g, se = (np.nan, np.nan) if disagreement is None else (float(v) for v in np.asarray(disagreement)[ax])
         if np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS and coh[ax] > _COHERENT:
             axes[ax].update(disagreement_per_px=g, disagreement_se_per_px=se)
@@ -650,21 +650,21 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                 var = var_g
                 axes[ax].update(bound_from="the registrations with and without the anti-aliasing filter disagree "
                                            f"by {100 * abs(g):.2g} % of the motion")
-                text = f"{'xy'[ax]}: {100 * abs(g):.2g} % of the displacement"
+                text, kind = f"{'xy'[ax]}: {100 * abs(g):.2g} % of the displacement", "disagreement"
         sig2 = np.median(C[tv, ax, ax])
         C[tv, ax, ax] += var
         if known_blur or var.any():
             sys_rms[ax] = float(np.sqrt(var.mean()))
         if var.mean() > _NOTABLE_BOUND ** 2 * sig2:
             bounded.append(ax)
-            said.append(text + ("" if "%" in text else f" ({how})"))
+            said[kind].append(text)
     if bounded:
-        disagree = any("%" in t for t in said)
-        said = "; ".join(said)
-        info["warning"] = "pixel locking not measurable from this record, its estimated bias added to sigma: " + said
+        disagree = bool(said["disagreement"])
+        listed = "; ".join(([f"{'; '.join(said['bound'])} ({how})"] if said["bound"] else []) + said["disagreement"])
+        info["warning"] = "pixel locking not measurable from this record, its estimated bias added to sigma: " + listed
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y; every "
                     "sub-pixel phase must be visited, slowly enough to follow); its estimated bias is added "
-                    "to sigma - %s%s", tracks.target, span, said,
+                    "to sigma - %s%s", tracks.target, span, listed,
                     " (the target's edges sit at one sub-pixel phase, and the registrations with and without "
                     "the anti-aliasing filter disagree that much per px of motion, more than band-limited optics "
                     "allow: the camera aliases or filtered after sampling; turn the target a few degrees, or "
@@ -679,9 +679,9 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         # after sampling (a discrete kernel, demosaicing) can have a large one (see the module docstring)
         axs = "/".join("xy"[ax] for ax in coherent)
         cs = "/".join(f"{coh[ax]:.2f}" for ax in coherent)
-        said = (f"pixel locking not measurable from this record and not averaged out over the edges along {axs} "
+        line = (f"pixel locking not measurable from this record and not averaged out over the edges along {axs} "
                 f"(edge phase coherence {cs}): sigma assumes band-limited optics")
-        info["warning"] = info["warning"] + "; " + said if "warning" in info else said
+        info["warning"] = info["warning"] + "; " + line if "warning" in info else line
         log.warning("%s: pixel locking is not measurable from this record (it moves %s px along x/y) and the "
                     "target's edges along %s sit at one sub-pixel phase (coherence %s), so it does not average "
                     "out over them either; sigma assumes band-limited optics (edge blur %.2f px), and a camera "
