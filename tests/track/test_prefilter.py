@@ -40,18 +40,31 @@ def test_band_limited_sharpened_camera_gets_the_unfiltered_registration():
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 
-@pytest.mark.parametrize("name, motion", [("area+discrete0.7", "large"), ("gauss0.7+sharpen", "small")])
-def test_the_pre_filter_is_kept_unless_the_record_shows_it_costs(name, motion):
+@pytest.mark.parametrize("motion", ["large", "small"])
+def test_the_pre_filter_is_kept_unless_the_record_shows_it_costs(motion):
     """A discrete kernel after the pixel's area: aliased, and the unfiltered registration locks so much that
     even corrected it is worse (1.48 against 1.25 x the bound over every phase): the record keeps the
-    pre-filtered one.  A small motion (0.15 px) cannot show which is better, not even on band-limited optics:
-    the filter is kept."""
-    info = _choice(name, motion)["prefilter_choice"]
+    pre-filtered one.  A small motion (0.15 px) cannot show which locks less, and there the two disagree in
+    scale (by 3.6 / 1.7 % of the motion): the filter is kept."""
+    info = _choice("area+discrete0.7", motion)["prefilter_choice"]
     assert info["chosen"] == "prefiltered", info
     if motion == "small":
-        assert "did not measure the locking" in info["reason"]
+        assert "did not measure the locking" in info["reason"] and "nor do the two agree" in info["reason"]
     else:
         assert sum(np.square(info["unfiltered_rms_px"])) > sum(np.square(info["prefiltered_rms_px"]))
+
+
+def test_a_small_motion_on_which_the_two_agree_gets_the_one_that_scatters_less():
+    """Sharpened band-limited optics moving 0.15 px: the two registrations agree in scale to 0.23 / 0.13 % of
+    the motion (under 0.5 % with three standard errors), so neither locks more by a bias that matters, and the
+    unfiltered one scatters less.  Goal of the issue for band-limited images: 1.2 x the bound (measured
+    1.12 / 1.02, with the filter 1.22 / 1.19); std(e/sigma) measured 1.04 / 0.96."""
+    info = _choice("gauss0.7+sharpen", "small")["prefilter_choice"]
+    assert info["chosen"] == "unfiltered" and "agree in scale" in info["method"], info
+    assert np.all(np.abs(info["disagreement_per_px"]) < 0.005), info
+    case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "small", 2.0, n_frames=N)
+    assert np.all(case.ratio <= 1.2), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 
 def test_a_pre_filter_given_by_the_caller_is_kept():

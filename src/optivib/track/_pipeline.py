@@ -193,7 +193,7 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
                 f = corrected(f_raw, tr, dis)
             with CapturedLog(locking_log) as said_u:
                 u = corrected(u_raw, tr, dis)
-            t, use_u = choose_registration(f_raw, u_raw, f, u)
+            t, use_u = choose_registration(f_raw, u_raw, f, u, dis)
             (said_u if use_u else said_f).replay()
             chosen.append(t)
         out.append(chosen)

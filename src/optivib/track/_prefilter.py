@@ -19,12 +19,18 @@ the correction left, summed over the axes).  On the family it picks the better o
 
 A small motion cannot show it: there the locking is a scale error that no smooth fit shows, and a
 record's scatter says nothing of it.  The difference of the two estimates of the same frames (the
-motion cancels) does show the *extra* locking of the unfiltered one, and weighed against the noise
-the filter adds it chose well on the family's small motions (sharpened optics at 0.15 px: 1.12 against
-1.22 x the bound); but on the demo (a board filmed through H.264) it chose the unfiltered one, whose
-error was the larger (3.55 against 3.08 um RMS, 2.39 against 2.31 about the mean).  So a small motion
-keeps the filter; the difference of the two sizes its sigma instead, where the camera aliases
-(:func:`~optivib.track._locking.registration_disagreement`).
+motion cancels) does show the difference of their scale errors
+(:func:`~optivib.track._locking.registration_disagreement`).  Where the motion is small on both axes
+(under 1.5 px) and the two agree in scale to 0.5 % of the motion, their standard error thrice included
+(what the unfiltered one's own scale error reaches on band-limited optics), neither locks more than the
+other by a bias that matters, and the one that scatters less about a smooth fit of the motion is
+reported: on the family's band-limited optics at 0.15 px the unfiltered one (sharpened: 1.22 -> 1.11 x the
+bound, Gaussian 1.07 -> 1.04 x).  Where they disagree the filter is kept, and the disagreement goes into
+sigma where the camera aliases.  An earlier rule weighed the unfiltered one's extra locking against the
+noise the filter adds on every motion the record could not measure; on the demo (a board filmed through
+H.264, moving 53 px too fast for the time spline) it chose the unfiltered one, whose error was the larger
+(3.55 against 3.08 um RMS).  Over many pixels the locking is periodic, not a scale error, so a motion
+that is not small keeps the filter.
 
 The unfiltered registration must also hold on (nearly) every frame the filtered one holds on.  The
 choice and its numbers are in ``settings["prefilter_choice"]``; the locking messages of the record not
@@ -38,7 +44,7 @@ import logging
 
 import numpy as np
 
-from ._locking import _NOT_SIGNIFICANT, _best_knots
+from ._locking import _DISAGREE_SE, _MIN_DISAGREEMENT, _MIN_PERIODS, _NOT_SIGNIFICANT, _best_knots
 from ._result import Tracks
 
 __all__ = ["choose_registration"]
@@ -73,10 +79,24 @@ def _scatter_px2(t: Tracks) -> np.ndarray | None:
     return np.array(out)
 
 
-def choose_registration(f_raw: Tracks, u_raw: Tracks, f: Tracks, u: Tracks) -> tuple[Tracks, bool]:
+def _agree_on_small_motion(f: Tracks, disagreement) -> bool:
+    """The motion is under 1.5 px on both axes and the two registrations agree in scale to
+    ``_MIN_DISAGREEMENT``, three standard errors included (``disagreement``: ``[[slope, se], ...]``)."""
+    if disagreement is None:
+        return False
+    g, se = np.asarray(disagreement, float).T
+    axes = f.settings.get("pixel_locking", {}).get("axes", [])
+    small = len(axes) == 2 and all(a.get("span_px", np.inf) < _MIN_PERIODS for a in axes)
+    return bool(small and np.all(np.isfinite(g)) and np.all(np.abs(g) + _DISAGREE_SE * se < _MIN_DISAGREEMENT))
+
+
+def choose_registration(f_raw: Tracks, u_raw: Tracks, f: Tracks, u: Tracks,
+                        disagreement=None) -> tuple[Tracks, bool]:
     """The record to report of one target: ``f`` (filtered) or ``u`` (unfiltered), both after the locking
     correction (``f_raw``, ``u_raw`` before it), with ``settings["prefilter_choice"]``; and whether ``u``
-    was chosen.  See the module docstring."""
+    was chosen.  ``disagreement``: per axis, the slope of ``u_raw - f_raw`` against the motion and its
+    standard error (:func:`~optivib.track._locking.registration_disagreement`), for a small motion.
+    See the module docstring."""
     nf = int(np.sum(f_raw.target_valid))
     nu = int(np.sum(np.asarray(u_raw.target_valid) & np.asarray(f_raw.target_valid)))
     info = {"prefilter_sigma_px": f.settings.get("prefilter_sigma_px"), "chosen": "prefiltered"}
@@ -87,9 +107,16 @@ def choose_registration(f_raw: Tracks, u_raw: Tracks, f: Tracks, u: Tracks) -> t
         use_u = float(su.sum()) < float(sf.sum())
         info.update(method="scatter about a smooth fit of the motion after the locking correction",
                     prefiltered_rms_px=np.sqrt(sf).tolist(), unfiltered_rms_px=np.sqrt(su).tolist())
+    elif (_agree_on_small_motion(f, disagreement) and (sf := _scatter_px2(f)) is not None
+          and (su := _scatter_px2(u)) is not None):
+        use_u = float(su.sum()) < float(sf.sum())
+        info.update(method="scatter about a smooth fit of the motion: a small motion, on which the two agree in "
+                           "scale", prefiltered_rms_px=np.sqrt(sf).tolist(), unfiltered_rms_px=np.sqrt(su).tolist(),
+                    disagreement_per_px=np.asarray(disagreement, float)[:, 0].tolist())
     else:
         info["reason"] = ("the record did not measure the locking of both (a motion that does not visit every "
-                          "sub-pixel phase, or one the time spline cannot follow): the filter is kept")
+                          "sub-pixel phase, or one the time spline cannot follow), nor do the two agree in scale on "
+                          "a small motion: the filter is kept")
     if use_u:
         info["chosen"] = "unfiltered"
         log.info("%s: the registration without the anti-aliasing filter is reported: after the pixel-locking "
