@@ -22,11 +22,13 @@ record's scatter says nothing of it.  The difference of the two estimates of the
 motion cancels) does show the difference of their scale errors
 (:func:`~optivib.track._locking.registration_disagreement`).  Where the motion is small on both axes
 (under 1.5 px) and the two agree in scale to 0.5 % of the motion, their standard error thrice included
-(what the unfiltered one's own scale error reaches on band-limited optics), neither locks more than the
-other by a bias that matters, and the one that scatters less about a smooth fit of the motion is
-reported: on the family's band-limited optics at 0.15 px the unfiltered one (sharpened: 1.22 -> 1.11 x the
-bound, Gaussian 1.07 -> 1.04 x).  Where they disagree the filter is kept, and the disagreement goes into
-sigma where the camera aliases.  An earlier rule weighed the unfiltered one's extra locking against the
+(what the unfiltered one's own scale error reaches on band-limited optics), neither locks much more
+than the other, and the unfiltered one is reported where its scatter about a smooth fit of the motion
+plus its possible extra scale error (the disagreement and two standard errors, times the motion) is a
+fifth below the filtered one's scatter: on the family's sharpened optics at 0.15 px and noise 2 (1.22 ->
+1.12 x the bound; at noise 1 the two were within 11 % and a plain comparison took the unfiltered one,
+1.17 -> 1.26 x, and defocus 1.29 -> 1.35 x).  Where they disagree the filter is kept, and the
+disagreement goes into sigma where the camera aliases.  An earlier rule weighed the unfiltered one's extra locking against the
 noise the filter adds on every motion the record could not measure; on the demo (a board filmed through
 H.264, moving 53 px too fast for the time spline) it chose the unfiltered one, whose error was the larger
 (3.55 against 3.08 um RMS).  Over many pixels the locking is periodic, not a scale error, so a motion
@@ -53,6 +55,10 @@ log = logging.getLogger(__name__)
 
 _MIN_SAMPLES = 30
 _MIN_VALID_RATIO = 0.99  # the unfiltered registration holds on at least this share of the filtered one's frames
+# on a small motion the unfiltered registration is reported only where it cuts the estimated error variance
+# (its scatter plus its possible extra scale error) by a fifth: each scatter over 240 frames is uncertain by
+# ~9 % (sqrt(2/240)), and the disagreement is only a lower bound of how much more it locks
+_CLEAR_WIN = 0.8
 
 
 def _resolved(t: Tracks) -> bool:
@@ -109,10 +115,16 @@ def choose_registration(f_raw: Tracks, u_raw: Tracks, f: Tracks, u: Tracks,
                     prefiltered_rms_px=np.sqrt(sf).tolist(), unfiltered_rms_px=np.sqrt(su).tolist())
     elif (_agree_on_small_motion(f, disagreement) and (sf := _scatter_px2(f)) is not None
           and (su := _scatter_px2(u)) is not None):
-        use_u = float(su.sum()) < float(sf.sum())
-        info.update(method="scatter about a smooth fit of the motion: a small motion, on which the two agree in "
-                           "scale", prefiltered_rms_px=np.sqrt(sf).tolist(), unfiltered_rms_px=np.sqrt(su).tolist(),
-                    disagreement_per_px=np.asarray(disagreement, float)[:, 0].tolist())
+        # the unfiltered one may lock more by what the two disagree by (two standard errors more): a scale
+        # error of the motion, which its scatter does not show, weighed against the noise the filter adds
+        g, se = np.asarray(disagreement, float).T
+        v = np.asarray(f.target_valid, bool) & np.all(np.isfinite(f.target_dxy_px), axis=1)
+        bias2 = (np.abs(g) + 2.0 * se) ** 2 * np.var(np.asarray(f.target_dxy_px, float)[v], axis=0)
+        use_u = float((su + bias2).sum()) < _CLEAR_WIN * float(sf.sum())
+        info.update(method="scatter about a smooth fit of the motion, and the unfiltered one's possible extra "
+                           "scale error: a small motion, on which the two agree in scale",
+                    prefiltered_rms_px=np.sqrt(sf).tolist(), unfiltered_rms_px=np.sqrt(su).tolist(),
+                    unfiltered_bias_px=np.sqrt(bias2).tolist(), disagreement_per_px=g.tolist())
     else:
         info["reason"] = ("the record did not measure the locking of both (a motion that does not visit every "
                           "sub-pixel phase, or one the time spline cannot follow), nor do the two agree in scale on "
