@@ -13,7 +13,8 @@ puts into sigma where the camera aliases (``pixel_locking.axes[].disagreement_pe
     .venv/bin/python benchmarks/bench_small_motion.py [--noise 2] [--prefilter auto --prefilter 1.5 ...]
                                                       [--model area+discrete0.7 ...] [--board-pitch 20.4]
 
-(~1.5 min for three filters, most of it rendering the defocus model; writes ``bench_small_motion.json``, or ``bench_small_motion_board<pitch>.json``).
+(~1.5 min for three filters, most of it rendering the defocus model; writes ``bench_small_motion.json``,
+or ``bench_small_motion_board<pitch>.json``).
 """
 
 from __future__ import annotations

@@ -28,11 +28,11 @@ plus its possible extra scale error (the disagreement and two standard errors, t
 fifth below the filtered one's scatter: on the family's sharpened optics at 0.15 px and noise 2 (1.22 ->
 1.12 x the bound; at noise 1 the two were within 11 % and a plain comparison took the unfiltered one,
 1.17 -> 1.26 x, and defocus 1.29 -> 1.35 x).  Where they disagree the filter is kept, and the
-disagreement goes into sigma where the camera aliases.  An earlier rule weighed the unfiltered one's extra locking against the
-noise the filter adds on every motion the record could not measure; on the demo (a board filmed through
-H.264, moving 53 px too fast for the time spline) it chose the unfiltered one, whose error was the larger
-(3.55 against 3.08 um RMS).  Over many pixels the locking is periodic, not a scale error, so a motion
-that is not small keeps the filter.
+disagreement goes into sigma where the camera aliases.  An earlier rule weighed the unfiltered one's
+extra locking against the noise the filter adds on every motion the record could not measure; on the
+demo (a board filmed through H.264, moving 53 px too fast for the time spline) it chose the unfiltered
+one, whose error was the larger (3.55 against 3.08 um RMS).  Over many pixels the locking is periodic,
+not a scale error, so a motion that is not small keeps the filter.
 
 The unfiltered registration must also hold on (nearly) every frame the filtered one holds on.  The
 choice and its numbers are in ``settings["prefilter_choice"]``; the locking messages of the record not
