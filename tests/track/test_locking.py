@@ -217,7 +217,7 @@ def test_small_motion_disagreement_beyond_the_bound_is_put_into_sigma(caplog):
     np.testing.assert_allclose(extra_y, 2 * amp ** 2 * np.sin(np.pi * np.abs(meas[:, 1])) ** 2, rtol=0, atol=1e-20)
     assert "y:" not in out.settings["pixel_locking"]["warning"].split(";")[0]
     assert "along y" in out.settings["pixel_locking"]["warning"]  # ...but its edges at one phase are named
-    # sharp edges (0.35 px): the bound's slope 2 pi A = 1.6 %, x 5 = 8 % allows 2 %; the bound is used
+    # sharp edges (0.35 px): the bound's slope 2 pi A = 1.6 %, x 20 = 32 % allows 2 %; the bound is used
     sharp = correct_pixel_locking(tr, edge_sigma_px=0.35, phase_coherence=[1.0, 1.0], disagreement=dis)
     ref = correct_pixel_locking(tr, edge_sigma_px=0.35, phase_coherence=[1.0, 1.0])
     np.testing.assert_array_equal(sharp.target_cov_px2, ref.target_cov_px2)
@@ -318,6 +318,20 @@ def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):
         caplog.clear()
         case = _case("checkerboard", "gauss0.7", "small", 2.0)
     assert "disagree" not in caplog.text
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
+def test_sharp_optics_whose_unfiltered_registration_locks_keep_their_sigma(monkeypatch):
+    """Physical optics (fill factor 100 %, blur 0.5 px) on the whole-pixel board at another sub-pixel position
+    than the benchmark's: there the unfiltered registration locks by 3.3 % of a small motion, the filtered one
+    reported by 0.2-0.4 %, and the two disagree by 3.3 / 3.4 %.  That is within what such sharp edges allow
+    (20 x the a-priori slope, 0.38 % here), so sigma is not raised by it: std(e/sigma) measured 0.99 / 0.97
+    (0.48 / 0.57 when the allowance was 5 x, set from the benchmark's position alone)."""
+    from optivib.evaluate import _psf
+
+    monkeypatch.setattr(_psf, "_scene", lambda tracker, seed, pitch=20.0: (BoardScene((64.005, 64.053)), (128, 128)))
+    case = psf_case("checkerboard", MODELS["fill100+gauss0.5"], "small", 2.0, n_frames=N)
+    assert np.all(np.abs(case.disagreement_per_px) > 0.025), case  # the case this test is about
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 

@@ -77,7 +77,7 @@ differently and see the same motion, so over a small motion the slope of their d
 motion is the difference of their scale errors (:func:`registration_disagreement`).  On the family's
 band-limited optics they agree to 0.1-0.2 % of the motion; where the camera aliases they disagree by
 1.7-3.8 %.  On an axis whose edges sit at one phase, a disagreement that is significant (3 standard
-errors), beyond what the a-priori estimate allows (5 x its slope ``2 pi A``) and over 0.5 % is put into
+errors), beyond what the a-priori estimate allows (20 x its slope ``2 pi A``) and over 0.5 % is put into
 sigma as a scale error ``|g d|`` (at most ``g / pi``, a sinusoidal phase function's largest difference)
 and named in the warning.  It is a measured size, not the reported registration's own error: on the
 discrete kernel that is 2.8 / 0.4 % (x / y) where the two disagree by 3.6 / 1.7 %, on Bayer 3.4 / 5.9 %
@@ -267,12 +267,16 @@ _NOTABLE_BOUND = 0.3
 ALIASING_EDGE_PX = 1.0
 _COHERENT = 0.5  # edge phase coherence above which more than half of one edge's locking survives
 # How far the registrations with and without the anti-aliasing filter may disagree (per px of motion) on
-# optics the a-priori bound describes, in units of that bound's slope 2 pi A: the unfiltered registration
-# locks up to ~4 times the first alias on the image-model family's physical optics (fill factors 100-25 %,
-# anisotropic blur: raw slope 1.2-4.7 %, 2 pi A 0.3-1.2 %).  The bound falls so steeply with the edge
-# blur that the factor matters little: 3, 5 or 10 move the blur at which 1 % of disagreement contradicts
-# it only between 0.57 and 0.61 px.
-_MODEL_SLACK = 5.0
+# optics the a-priori bound describes, in units of that bound's slope 2 pi A.  Measured on the image-model
+# family's whole-pixel board at its benchmark position and 8 random sub-pixel positions: on physical optics
+# (fill factors 100 / 50 %, anisotropic blur) up to 8.7 x (a disagreement of 3.3 % where 2 pi A is 0.38 %);
+# with a discrete kernel after sampling or a colour lattice 73 x and more.  (5 x, the first choice, from
+# the benchmark position alone, put the disagreement into sigma of fill 100 % at other positions, where
+# the filtered registration was right: std(e/sigma) 0.48-0.6.)  The bound falls so steeply with the edge
+# blur that the factor moves little: 1 % of disagreement contradicts it beyond 0.65 px of edge blur at
+# 20 x, 0.61 px at 5 x; physical optics sharper than that are never held to it, blurrier ones whose
+# unfiltered registration still locks by 1 % would be (sigma too large, never too small).
+_MODEL_SLACK = 20.0
 # ... and in any case by this much: the unfiltered registration's own scale error on the family's
 # band-limited optics reaches 0.43 % (defocus; Gaussian 0.24 %, sharpened 0.36 %, JPEG 0.31 %), where the
 # filtered one's is under 0.4 % and the two disagree by 0.1-0.2 %; where the camera aliases they disagree by
