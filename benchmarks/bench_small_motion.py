@@ -12,6 +12,10 @@ puts into sigma where the camera aliases (``pixel_locking.axes[].disagreement_pe
 
     .venv/bin/python benchmarks/bench_small_motion.py [--noise 2] [--prefilter auto --prefilter 1.5 ...]
                                                       [--model area+discrete0.7 ...] [--board-pitch 20.4]
+                                                      [--positions 8]
+
+``--positions N`` adds N random board positions (seeded): the benchmark's board sits at one set of sub-pixel
+phases, and how much a small motion locks, and how much the two registrations disagree, depends on them.
 
 (~1.5 min for three filters, most of it rendering the defocus model; writes ``bench_small_motion.json``,
 or ``bench_small_motion_board<pitch>.json``).
@@ -34,7 +38,7 @@ def _pair(a, scale: float = 1.0, fmt: str = "{:.2f}") -> str:
 
 
 def main(argv=None) -> int:
-    from optivib.evaluate._psf import FPS_HZ, MOTIONS, _scene, psf_case
+    from optivib.evaluate._psf import BOARD_CENTER_XY_PX, FPS_HZ, MOTIONS, _scene, psf_case
     from optivib.synth._optics import IMAGE_MODELS, clean_frames
 
     models = {m.name: m for m in IMAGE_MODELS}
@@ -43,6 +47,9 @@ def main(argv=None) -> int:
     ap.add_argument("--prefilter", action="append", help="'auto' or a sigma, px (repeatable; default auto)")
     ap.add_argument("--model", action="append", choices=sorted(models), help="only this image model (repeatable)")
     ap.add_argument("--board-pitch", type=float, default=20.0, help="the board's square, px (default 20)")
+    ap.add_argument("--positions", type=int, default=0,
+                    help="also N random board positions within 0.5 px of (64, 64), seeded (default 0: the "
+                         "benchmark's only); the edges' sub-pixel phases decide how much a small motion locks")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     ap.add_argument("--json", default=None, help="output JSON (default benchmarks/bench_small_motion*.json)")
     args = ap.parse_args(argv)
@@ -55,18 +62,25 @@ def main(argv=None) -> int:
     logging.disable(logging.WARNING)
     t0 = time.perf_counter()
     rows, cases = [], []
-    scene, shape = _scene("checkerboard", 0, args.board_pitch)
-    for name in args.model or list(models):
-        clean = clean_frames(scene, models[name], shape, MOTIONS["small"](240, FPS_HZ))  # once per model
-        for pf in prefilters:
-            c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed, clean=clean,
-                         board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf})
-            cases.append(dict(c.as_dict(), prefilter=pf, board_pitch_px=args.board_pitch))
-            rows.append([name, pf if pf == "auto" else f"{pf:g}", _pair(c.ratio), _pair(c.honesty),
-                         _pair(c.scale_error, 100, "{:+.2f}"), _pair(c.disagreement_per_px, 100, "{:+.2f}")])
-            print(f"  {name} prefilter {pf}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    rng = np.random.default_rng(12345)
+    centres = [BOARD_CENTER_XY_PX] + [tuple(np.round(64.0 + rng.uniform(-0.5, 0.5, 2), 3))
+                                      for _ in range(args.positions)]
+    for centre in centres:
+        scene, shape = _scene("checkerboard", 0, args.board_pitch, centre)
+        for name in args.model or list(models):
+            clean = clean_frames(scene, models[name], shape, MOTIONS["small"](240, FPS_HZ))  # once per model
+            for pf in prefilters:
+                c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed, clean=clean,
+                             board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf},
+                             board_center_xy_px=centre)
+                cases.append(dict(c.as_dict(), prefilter=pf, board_pitch_px=args.board_pitch,
+                                  board_center_xy_px=[float(v) for v in centre]))
+                rows.append([name, f"{centre[0]:.3f}, {centre[1]:.3f}", pf if pf == "auto" else f"{pf:g}",
+                             _pair(c.ratio), _pair(c.honesty), _pair(c.scale_error, 100, "{:+.2f}"),
+                             _pair(c.disagreement_per_px, 100, "{:+.2f}")])
+                print(f"  {name} at {centre} prefilter {pf}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     print(f"\ncheckerboard, 0.15 px motion, noise {args.noise:g}, squares of {args.board_pitch:g} px; x / y")
-    print(format_table(["image model", "filter", "RMS/CRLB", "std(e/sigma)", "scale error %",
+    print(format_table(["image model", "board centre px", "filter", "RMS/CRLB", "std(e/sigma)", "scale error %",
                         "registrations disagree %"], rows))
     out = metadata("bench_small_motion", {k: str(v) for k, v in vars(args).items()})
     out.update(elapsed_s=time.perf_counter() - t0, cases=cases)

@@ -321,16 +321,14 @@ def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
 
-def test_sharp_optics_whose_unfiltered_registration_locks_keep_their_sigma(monkeypatch):
+def test_sharp_optics_whose_unfiltered_registration_locks_keep_their_sigma():
     """Physical optics (fill factor 100 %, blur 0.5 px) on the whole-pixel board at another sub-pixel position
     than the benchmark's: there the unfiltered registration locks by 3.3 % of a small motion, the filtered one
     reported by 0.2-0.4 %, and the two disagree by 3.3 / 3.4 %.  That is within what such sharp edges allow
     (20 x the a-priori slope, 0.38 % here), so sigma is not raised by it: std(e/sigma) measured 0.99 / 0.97
     (0.48 / 0.57 when the allowance was 5 x, set from the benchmark's position alone)."""
-    from optivib.evaluate import _psf
-
-    monkeypatch.setattr(_psf, "_scene", lambda tracker, seed, pitch=20.0: (BoardScene((64.005, 64.053)), (128, 128)))
-    case = psf_case("checkerboard", MODELS["fill100+gauss0.5"], "small", 2.0, n_frames=N)
+    case = psf_case("checkerboard", MODELS["fill100+gauss0.5"], "small", 2.0, n_frames=N,
+                    board_center_xy_px=(64.005, 64.053))
     assert np.all(np.abs(case.disagreement_per_px) > 0.025), case  # the case this test is about
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 

@@ -68,9 +68,13 @@ def crlb_px(I0: np.ndarray, gx: np.ndarray, gy: np.ndarray, noise_sigma: float, 
     return crlb_from_jacobian(I0, gx, gy, noise_sigma ** 2 + 1.0 / 12.0, mask)
 
 
-def _scene(tracker: str, seed: int, board_pitch_px: float = 20.0):
+#: the checkerboard's centre in the benchmark, px (its edges at sub-pixel phase 0.37 / 0.71)
+BOARD_CENTER_XY_PX = (64.37, 63.71)
+
+
+def _scene(tracker: str, seed: int, board_pitch_px: float = 20.0, board_center_xy_px=BOARD_CENTER_XY_PX):
     if tracker == "checkerboard":
-        return BoardScene((64.37, 63.71), square_px=board_pitch_px), (128, 128)
+        return BoardScene(tuple(board_center_xy_px), square_px=board_pitch_px), (128, 128)
     if tracker == "circle":
         return DiscScene(((40.37, 39.71, 10.0, -150.0),), background=200.0), (80, 80)
     if tracker == "points":
@@ -121,13 +125,15 @@ def target_errors(tracks, truth_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *, n_frames: int = 240,
              seed: int = 0, clean: np.ndarray | None = None, correct_locking: bool = True,
-             board_pitch_px: float = 20.0, tracker_kw: dict | None = None) -> PsfCase:
+             board_pitch_px: float = 20.0, tracker_kw: dict | None = None,
+             board_center_xy_px=BOARD_CENTER_XY_PX) -> PsfCase:
     """Render, track and score one case (``clean``: the noise-free frames, when already rendered;
     ``correct_locking``: remove the record's pixel-locking bias, as the trackers do by default;
     ``board_pitch_px``: the checkerboard's square, px - a whole number puts every edge at one sub-pixel
     phase, the worst case; 20.4 spreads them over the pixel, as a real board's pitch does;
-    ``tracker_kw``: passed to the tracker, e.g. ``prefilter_sigma_px``)."""
-    scene, shape = _scene(tracker, seed, board_pitch_px)
+    ``tracker_kw``: passed to the tracker, e.g. ``prefilter_sigma_px``; ``board_center_xy_px``: where the
+    checkerboard is, px, which sets its edges' sub-pixel phases)."""
+    scene, shape = _scene(tracker, seed, board_pitch_px, board_center_xy_px)
     offsets = MOTIONS[motion](n_frames, FPS_HZ)
     if clean is None:
         clean = clean_frames(scene, model, shape, offsets)
