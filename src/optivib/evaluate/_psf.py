@@ -17,6 +17,7 @@ over the points (RMS of the per-point ratios; honesty over all samples).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -159,13 +160,10 @@ def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *
         dis.append([float(a.get("disagreement_per_px", np.nan)) for a in axes])
     ratio = np.sqrt(np.mean(np.square(ratios), axis=0))
     honesty = np.concatenate(errs_sig).std(axis=0)
+    with warnings.catch_warnings():  # no disagreement measured (circles, points, large motions): NaN, as intended
+        warnings.simplefilter("ignore", RuntimeWarning)
+        dis_mean = np.nanmean(np.array(dis, float), axis=0)
     return PsfCase(tracker, model.name, motion, float(noise_sigma), np.sqrt(np.mean(np.square(rms_all), axis=0)),
                    np.sqrt(np.mean(np.square(crlb_all), axis=0)), ratio, honesty, float(np.mean(valid)),
                    np.nanmax(np.array(sysm), axis=0) if np.isfinite(sysm).any() else np.full(2, np.nan),
-                   np.mean(scale, axis=0), _nanmean(np.array(dis, float)))
-
-
-def _nanmean(a: np.ndarray) -> np.ndarray:
-    """Column means over the finite values, NaN for a column without any (no warning)."""
-    ok = np.isfinite(a)
-    return np.where(ok.any(axis=0), np.where(ok, a, 0.0).sum(axis=0) / np.maximum(ok.sum(axis=0), 1), np.nan)
+                   np.mean(scale, axis=0), dis_mean)

@@ -644,9 +644,10 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             axes[ax].update(bound_amplitude_px=amp, bound_from=how)
         text, kind = f"{'xy'[ax]}: up to {amp:.2g} px", "bound"
         g, se = (np.nan, np.nan) if disagreement is None else (float(v) for v in np.asarray(disagreement)[ax])
-        if np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS:
+        small = np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS
+        if small:
             axes[ax].update(disagreement_per_px=g, disagreement_se_per_px=se)
-        if np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS and coh[ax] > _COHERENT:
+        if small and coh[ax] > _COHERENT:
             # a small motion's locking is a scale error (a slope g): |g d| relative to the reference, at most
             # that of a sinusoidal phase function of slope g (amplitude g / 2 pi) anywhere
             var_g = np.minimum(np.abs(g * D[tv, ax]), abs(g) / np.pi) ** 2
