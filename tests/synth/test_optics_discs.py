@@ -43,3 +43,19 @@ def test_a_disc_keeps_its_area():
     S = 16
     area_px2 = scene.cells((40, 40), S, (0.21, -0.07)).sum() / S ** 2 / 100.0
     assert abs(area_px2 - np.pi * 7.5 ** 2) < 6e-3
+
+
+def test_pixels_without_the_fine_grid_equal_the_pixel_matrices_on_the_cells():
+    """``pixels`` moves the difference array's running sum onto the pixel matrix; on the same discs, with
+    anisotropic optics and a 25 % aperture (rows of the matrices summing to 1), it gives ``My @ cells @ Mx.T``
+    to rounding (levels of ~100 summed over ~10^3 cells: 1e-12 relative)."""
+    from optivib.synth._optics import ImageModel, _pixel_matrix
+
+    scene = DiscScene(((4.3, 3.7, 2.6, -90.0), (5.1, 4.9, 1.9, 40.0), (0.4, 0.2, 1.3, 70.0),
+                       (-6.0, 3.0, 1.0, 50.0), (8.62, 2.1, 0.07, -30.0)), background=120.0)
+    model = ImageModel("t", blur_sigma_xy_px=(0.5, 1.1), fill_factor=0.25)
+    S, (h, w) = 8, (7, 10)
+    My, Mx = _pixel_matrix(h, model, 1.1, S), _pixel_matrix(w, model, 0.5, S)
+    for offset in ((0.0, 0.0), (0.137, -0.291), (1.5, 2.25)):
+        dense = My @ scene.cells((h, w), S, offset) @ Mx.T
+        np.testing.assert_allclose(scene.pixels((h, w), S, offset, My, Mx), dense, rtol=1e-12, atol=0)
