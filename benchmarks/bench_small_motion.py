@@ -12,10 +12,12 @@ puts into sigma where the camera aliases (``pixel_locking.axes[].disagreement_pe
 
     .venv/bin/python benchmarks/bench_small_motion.py [--noise 2] [--prefilter auto --prefilter 1.5 ...]
                                                       [--model area+discrete0.7 ...] [--board-pitch 20.4]
-                                                      [--positions 8]
+                                                      [--positions 8] [--seeds 8]
 
 ``--positions N`` adds N random board positions (seeded): the benchmark's board sits at one set of sub-pixel
 phases, and how much a small motion locks, and how much the two registrations disagree, depends on them.
+``--seeds N`` pools N noise seeds per row (its RMS/CRLB then with its standard error): one seed's RMS over
+240 frames is known to only ~5 %, too coarse to tell 1.21 from the goal of 1.2.
 
 (~1.5 min for three filters, most of it rendering the defocus model; writes ``bench_small_motion.json``,
 or ``bench_small_motion_board<pitch>.json``).
@@ -51,6 +53,9 @@ def main(argv=None) -> int:
                     help="also N random board positions within 0.5 px of (64, 64), seeded (default 0: the "
                          "benchmark's only); the edges' sub-pixel phases decide how much a small motion locks")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="pool N noise seeds from --seed on (default 1): one seed's RMS is known to ~5 %% "
+                         "(240 frames), N seeds' to ~5/sqrt(N) %%, printed as +-")
     ap.add_argument("--json", default=None, help="output JSON (default benchmarks/bench_small_motion*.json)")
     args = ap.parse_args(argv)
     prefilters = []
@@ -61,7 +66,7 @@ def main(argv=None) -> int:
             ap.error(f"--prefilter {p!r}: expected 'auto' or a sigma in px")
     logging.disable(logging.WARNING)
     t0 = time.perf_counter()
-    rows, cases = [], []
+    rows, cases, pooled = [], [], []
     rng = np.random.default_rng(12345)
     centres = [BOARD_CENTER_XY_PX] + [tuple(np.round(64.0 + rng.uniform(-0.5, 0.5, 2), 3))
                                       for _ in range(args.positions)]
@@ -70,20 +75,38 @@ def main(argv=None) -> int:
         for name in args.model or list(models):
             clean = clean_frames(scene, models[name], shape, MOTIONS["small"](240, FPS_HZ))  # once per model
             for pf in prefilters:
-                c = psf_case("checkerboard", models[name], "small", args.noise, seed=args.seed, clean=clean,
-                             board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf},
-                             board_center_xy_px=centre)
-                cases.append(dict(c.as_dict(), prefilter=pf, board_pitch_px=args.board_pitch,
-                                  board_center_xy_px=[float(v) for v in centre]))
+                runs = []
+                for seed in range(args.seed, args.seed + max(args.seeds, 1)):
+                    c = psf_case("checkerboard", models[name], "small", args.noise, seed=seed, clean=clean,
+                                 board_pitch_px=args.board_pitch, tracker_kw={"prefilter_sigma_px": pf},
+                                 board_center_xy_px=centre)
+                    runs.append(c)
+                    cases.append(dict(c.as_dict(), prefilter=pf, seed=seed, board_pitch_px=args.board_pitch,
+                                      board_center_xy_px=[float(v) for v in centre]))
+                # pooled over the seeds: the ratio's and the honesty's RMS (the bound is the same), the
+                # standard error of the ratio from the seeds' spread
+                ratio = np.sqrt(np.mean([c.ratio ** 2 for c in runs], axis=0))
+                honesty = np.sqrt(np.mean([c.honesty ** 2 for c in runs], axis=0))
+                ratio_s = _pair(ratio)
+                if len(runs) > 1:
+                    se = np.std([c.ratio for c in runs], axis=0, ddof=1) / np.sqrt(len(runs))
+                    ratio_s += " +- " + _pair(se)
+                    pooled.append(dict(model=name, prefilter=pf, board_center_xy_px=[float(v) for v in centre],
+                                       seeds=len(runs), ratio=ratio.tolist(), ratio_se=se.tolist(),
+                                       honesty=honesty.tolist()))
                 rows.append([name, f"{centre[0]:.3f}, {centre[1]:.3f}", pf if pf == "auto" else f"{pf:g}",
-                             _pair(c.ratio), _pair(c.honesty), _pair(c.scale_error, 100, "{:+.2f}"),
-                             _pair(c.disagreement_per_px, 100, "{:+.2f}")])
+                             ratio_s, _pair(honesty),
+                             _pair(np.mean([c.scale_error for c in runs], axis=0), 100, "{:+.2f}"),
+                             _pair(np.mean([c.disagreement_per_px for c in runs], axis=0), 100, "{:+.2f}")])
                 print(f"  {name} at {centre} prefilter {pf}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    print(f"\ncheckerboard, 0.15 px motion, noise {args.noise:g}, squares of {args.board_pitch:g} px; x / y")
+    seeds = f", {args.seeds} seeds pooled" if args.seeds > 1 else ""
+    print(f"\ncheckerboard, 0.15 px motion, noise {args.noise:g}, squares of {args.board_pitch:g} px{seeds}; x / y")
     print(format_table(["image model", "board centre px", "filter", "RMS/CRLB", "std(e/sigma)", "scale error %",
                         "registrations disagree %"], rows))
     out = metadata("bench_small_motion", {k: str(v) for k, v in vars(args).items()})
     out.update(elapsed_s=time.perf_counter() - t0, cases=cases)
+    if pooled:
+        out.update(pooled=pooled)
     path = args.json or BENCH_DIR / ("bench_small_motion.json" if args.board_pitch == 20.0
                                      else f"bench_small_motion_board{args.board_pitch:g}.json")
     write_json(path, out)

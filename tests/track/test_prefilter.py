@@ -104,3 +104,28 @@ def test_sigma_follows_the_unfiltered_record_down_on_a_colour_lattice():
     case = psf_case("checkerboard", MODELS["bayer+gauss0.5"], "large", 2.0, n_frames=N, board_pitch_px=20.4)
     assert np.all(case.ratio <= 1.5), case
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
+
+
+def test_the_filter_rises_for_sharp_edges_only_where_they_sit_at_one_phase():
+    """The anti-aliasing target: 1 px, plus 1.2 px per px of edge sigma below 0.65 px (at most 1.4 px),
+    scaled by the edges' phase coherence (the larger axis; NaN counts as 1, the safe side)."""
+    from optivib.track._checkerboard import _blur_target_px
+
+    assert _blur_target_px(0.5, (1.0, 1.0)) == pytest.approx(1.18, abs=1e-12)
+    assert _blur_target_px(0.5, (np.nan, np.nan)) == pytest.approx(1.18, abs=1e-12)
+    assert _blur_target_px(0.5, (0.0, 0.0)) == pytest.approx(1.0, abs=1e-12)
+    assert _blur_target_px(0.5, (0.2, np.nan)) == pytest.approx(1.0 + 1.2 * 0.2 * 0.15, abs=1e-12)
+    assert _blur_target_px(0.5, (0.1, 0.3)) == pytest.approx(1.0 + 1.2 * 0.3 * 0.15, abs=1e-12)
+    assert _blur_target_px(0.1, (1.0, 1.0)) == pytest.approx(1.4, abs=1e-12)
+    assert _blur_target_px(0.8, (1.0, 1.0)) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_sharp_edges_that_spread_over_the_phases_are_not_filtered_more():
+    """Sharpened band-limited optics (their edges read 0.50 px) on a board of 20.4 px squares, whose edges
+    spread over the sub-pixel phases (coherence 0.05-0.10): the filter no longer rises for the sharp edges
+    (1.06 px before, 1.29 / 1.26 x the bound at 0.15 px pooled over 8 seeds; now 0.88 px), so the
+    small motion, which the record's choice cannot help, meets the band-limited goal of 1.2 x (measured 1.19 /
+    1.16, std(e/sigma) 1.00 / 0.97; 8 seeds 1.19 / 1.16 +- 0.01)."""
+    case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "small", 2.0, n_frames=N, board_pitch_px=20.4)
+    assert np.all(case.ratio <= 1.2), case
+    assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case

@@ -17,6 +17,7 @@ over the points (RMS of the per-point ratios; honesty over all samples).
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 
@@ -83,6 +84,18 @@ def _scene(tracker: str, seed: int, board_pitch_px: float = 20.0, board_center_x
     raise ValueError(f"tracker {tracker!r}: expected one of {', '.join(TRACKERS)}")
 
 
+@functools.lru_cache(maxsize=8)  # the same scene and motion at other noise levels, seeds and tracker settings
+def _jacobians(scene, model: ImageModel, shape: tuple[int, int], offsets_xy_px: tuple[tuple[float, float], ...]):
+    """:func:`model_jacobian` at each of the offsets (read-only arrays)."""
+    out = []
+    for d in offsets_xy_px:
+        arrays = model_jacobian(scene, model, shape, np.array(d))
+        for a in arrays:
+            a.flags.writeable = False
+        out.append(arrays)
+    return tuple(out)
+
+
 def _track(tracker: str, frames: np.ndarray, correct_locking: bool = True, **tracker_kw):
     from ..track import CheckerboardTracker, CircleTracker, FeatureTracker, run_trackers
 
@@ -143,7 +156,7 @@ def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *
     tracks = _track(tracker, frames, correct_locking, **(tracker_kw or {}))
     truth = offsets - offsets[0]
     ks = np.unique(np.linspace(0, n_frames - 1, 8).round().astype(int))
-    jac = [model_jacobian(scene, model, shape, offsets[k]) for k in ks]
+    jac = _jacobians(scene, model, tuple(shape), tuple(tuple(float(v) for v in offsets[k]) for k in ks))
     ratios, errs_sig, rms_all, crlb_all, valid, sysm, scale, dis = [], [], [], [], [], [], [], []
     for tr, mask in zip(tracks, _masks(tracker, tracks, shape)):
         crlb = np.sqrt(np.mean([crlb_px(*j, noise_sigma, mask) ** 2 for j in jac], axis=0))

@@ -85,7 +85,7 @@ def _rounded(x, step: float):
     return np.round(np.asarray(x, dtype=np.float64) / step) * step
 
 
-def _blur_target_px(edge_sigma_px: float) -> float:
+def _blur_target_px(edge_sigma_px: float, coherence=(1.0, 1.0)) -> float:
     """Total edge blur the anti-aliasing filter aims at, px.
 
     1.0 px for images as sharp as a good lens gives (edge sigma 0.65 px and
@@ -95,8 +95,22 @@ def _blur_target_px(edge_sigma_px: float) -> float:
     keeps: the target then rises by 1.2 px per px of edge sigma below
     0.65 px, up to 1.4 px, which roughly halves the remaining bias there at a
     cost in noise (measured on rendered boards, optics sigma 0.3-0.7 px).
+
+    The rise is scaled by the edges' phase ``coherence`` (the larger of the
+    axes', :func:`~optivib.track._locking.edge_phase_coherence`; NaN counts
+    as 1): only where the edges sit at one sub-pixel phase does each edge's
+    locking add up in the target's estimate.  Where they spread over the
+    phases it averages out, and the stronger filter only costs noise: on the
+    image-model family's 20.4 px board (coherence 0.05-0.17) a motion of
+    0.15 px went from 1.24-1.38 to 1.16-1.28 x the bound on the sharp-looking
+    models (sharpened, fill factors, anisotropic blur), nothing else moved
+    (``benchmarks/bench_accuracy.py --psf --board-pitch 20.4``); on the
+    whole-pixel board (coherence 0.99) the rise is what keeps a fill factor's
+    small motion at 1.60 / 1.88 x instead of 1.76 / 2.14 x.
     """
-    return float(np.clip(ALIASING_EDGE_PX + 1.2 * (0.65 - edge_sigma_px), ALIASING_EDGE_PX,
+    c = np.asarray(coherence, float)
+    c = 1.0 if not np.isfinite(c).any() else float(np.clip(np.nanmax(c), 0.0, 1.0))
+    return float(np.clip(ALIASING_EDGE_PX + 1.2 * c * (0.65 - edge_sigma_px), ALIASING_EDGE_PX,
                          ALIASING_EDGE_PX + 0.4))
 
 
@@ -315,8 +329,8 @@ class _Tracker:
         self.edge_phase_coherence = edge_phase_coherence(self.T)
         if prefilter_sigma_px == "auto":
             self.edge_sigma_px = self.prefilter_edge_sigma_px = _edge_sigma_px(self.T)
-            self.prefilter = float(np.sqrt(max(0.0, _blur_target_px(self.edge_sigma_px) ** 2
-                                               - self.edge_sigma_px ** 2)))
+            target = _blur_target_px(self.edge_sigma_px, self.edge_phase_coherence)
+            self.prefilter = float(np.sqrt(max(0.0, target ** 2 - self.edge_sigma_px ** 2)))
         else:
             self.edge_sigma_px = self.prefilter_edge_sigma_px = float("nan")
             self.prefilter = float(prefilter_sigma_px)
@@ -934,7 +948,8 @@ def track_checkerboard(video: Iterable, board_size: tuple[int, int], *, roi=None
     prefilter_sigma_px : float or "auto"
         Gaussian low-pass of template and frames before the fine
         registration, px.  "auto" brings sharp images to a total edge blur
-        of 1.0 px (up to 1.4 px for very sharp ones, see ``_blur_target_px``),
+        of 1.0 px (up to 1.4 px for very sharp ones whose edges sit at one
+        sub-pixel phase, see ``_blur_target_px``),
         which removes most of the aliasing bias of sub-pixel shifts; already
         blurred images are not filtered.  With "auto" every frame is also
         registered without the filter, and the record chooses which of the
