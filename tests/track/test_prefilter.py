@@ -125,7 +125,7 @@ def test_sharp_edges_that_spread_over_the_phases_are_not_filtered_more():
     spread over the sub-pixel phases (coherence 0.05-0.10): the filter no longer rises for the sharp edges
     (1.06 px before, 1.29 / 1.26 x the bound at 0.15 px pooled over 8 seeds; now 0.88 px), so the
     small motion, which the record's choice cannot help, meets the band-limited goal of 1.2 x (measured 1.19 /
-    1.16, std(e/sigma) 1.00 / 0.97; 8 seeds 1.19 / 1.16 +- 0.01)."""
+    1.16, std(e/sigma) 1.00 / 0.97; pooled over 8 seeds 1.21 / 1.18 +- 0.01, just over it)."""
     case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "small", 2.0, n_frames=N, board_pitch_px=20.4)
     assert np.all(case.ratio <= 1.2), case
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
