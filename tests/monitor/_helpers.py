@@ -43,6 +43,8 @@ def _config():
     return MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=SCALE))
 
 
-def sender_cmd(npy, url: str) -> list[str]:
-    """The command of a real camera-like sender (``_sender.py``): the frames of ``npy`` to ``url`` at ``FPS``."""
-    return [sys.executable, str(HERE / "_sender.py"), str(npy), url, "--fps", str(FPS)]
+def sender_cmd(npy, url: str, *, wait_for_go: bool = False) -> list[str]:
+    """The command of a real camera-like sender (``_sender.py``): the frames of ``npy`` to ``url`` at ``FPS``
+    (``wait_for_go``: it prints ``ready`` once warm and starts on a line on its stdin)."""
+    return [sys.executable, str(HERE / "_sender.py"), str(npy), url, "--fps", str(FPS)] + (
+        ["--wait-for-go"] if wait_for_go else [])

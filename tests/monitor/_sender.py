@@ -1,9 +1,11 @@
 """A real stream sender for the monitoring tests: a ``.npy`` stack of grey frames, H.264 in MPEG-TS (or
 pushed over RTSP to a listening receiver, for ``rtsp://``), to a URL.
 
-Run as ``python _sender.py FRAMES.npy URL --fps 50 [--gop 10] [--crf 16]``; paced at the frame rate
-(like a camera), it stops after the last frame (or when the receiver is gone).  An RTSP receiver
-that is not listening yet is retried for up to 10 s.
+Run as ``python _sender.py FRAMES.npy URL --fps 50 [--gop 10] [--crf 16] [--wait-for-go]``; paced at the
+frame rate (like a camera), it stops after the last frame (or when the receiver is gone).  An RTSP
+receiver that is not listening yet is retried for up to 10 s.  ``--wait-for-go``: once the output is
+open, print ``ready`` and send the first frame only when a line arrives on stdin (a test then starts the
+clock of a receiver's idle stop when the sender is warm, not while Python imports).
 """
 
 import argparse
@@ -21,6 +23,7 @@ def main() -> int:
     ap.add_argument("--fps", type=float, default=50.0)
     ap.add_argument("--gop", type=int, default=10)
     ap.add_argument("--crf", type=int, default=16)
+    ap.add_argument("--wait-for-go", action="store_true")
     args = ap.parse_args()
     frames = np.load(args.npy)
     rtsp = args.url.startswith("rtsp://")
@@ -39,6 +42,9 @@ def main() -> int:
     st.pix_fmt = "yuv420p"
     st.options = {"crf": str(args.crf), "preset": "ultrafast", "tune": "zerolatency", "g": str(args.gop),
                   "keyint_min": str(args.gop)}
+    if args.wait_for_go:
+        print("ready", flush=True)
+        sys.stdin.readline()
     t0 = time.monotonic()
     try:
         for i, im in enumerate(frames):

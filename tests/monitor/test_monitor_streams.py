@@ -31,12 +31,22 @@ def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
         result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, _config(),
                                     MonitorOptions(idle_stop_s=1.5, open_timeout_s=10, window_s=2.0))
 
-    th = threading.Thread(target=monitor, daemon=True)
-    th.start()
-    time.sleep(1.0)  # the monitor listens before the camera starts sending
-    sender = subprocess.run(sender_cmd(str(data["npy"]), f"udp://127.0.0.1:{port}?pkt_size=1316"),
-                            capture_output=True, text=True, timeout=60)
-    assert sender.returncode == 0, sender.stderr
+    # the camera is warm (Python and x264 loaded) before the monitor's idle clock starts: on a loaded machine
+    # the sender's start-up alone took longer than the 1.5 s idle stop, and the monitor stopped before any frame
+    sender = subprocess.Popen(sender_cmd(str(data["npy"]), f"udp://127.0.0.1:{port}?pkt_size=1316", wait_for_go=True),
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert sender.stdout.readline().strip() == "ready", sender.stderr.read()
+        th = threading.Thread(target=monitor, daemon=True)
+        th.start()
+        time.sleep(1.0)  # the monitor listens before the camera starts sending
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        _, err = sender.communicate(timeout=60)
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+    assert sender.returncode == 0, err
     th.join(30)
     assert not th.is_alive()
     res = result["res"]
