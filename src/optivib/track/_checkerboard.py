@@ -102,7 +102,7 @@ def _blur_target_px(edge_sigma_px: float, coherence=(1.0, 1.0)) -> float:
     locking add up in the target's estimate.  Where they spread over the
     phases it averages out, and the stronger filter only costs noise: on the
     image-model family's 20.4 px board (coherence 0.05-0.17) a motion of
-    0.15 px went from 1.24-1.38 to 1.16-1.28 x the bound on the sharp-looking
+    0.15 px went from 1.21-1.38 to 1.17-1.30 x the bound on the sharp-looking
     models (sharpened, fill factors, anisotropic blur), nothing else moved
     (``benchmarks/bench_accuracy.py --psf --board-pitch 20.4``); on the
     whole-pixel board (coherence 0.99) the rise is what keeps a fill factor's
