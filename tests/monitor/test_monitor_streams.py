@@ -117,13 +117,23 @@ def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
         result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, mc.measure,
                                     MonitorOptions(idle_stop_s=3.0, open_timeout_s=10), alarms=mc.alarms)
 
-    th = threading.Thread(target=monitor, daemon=True)
-    th.start()
-    time.sleep(1.0)
     np.save(tmp_path / "short.npy", data["frames"][:100])
-    sender = subprocess.run(sender_cmd(str(tmp_path / "short.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316"),
-                            capture_output=True, text=True, timeout=60)
-    assert sender.returncode == 0, sender.stderr
+    # warm before the monitor's idle clock starts (see test_udp_mpegts_stream_from_a_real_sender)
+    sender = subprocess.Popen(sender_cmd(str(tmp_path / "short.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316",
+                                         wait_for_go=True),
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert sender.stdout.readline().strip() == "ready", sender.stderr.read()
+        th = threading.Thread(target=monitor, daemon=True)
+        th.start()
+        time.sleep(1.0)
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        _, err = sender.communicate(timeout=60)
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+    assert sender.returncode == 0, err
     th.join(30)
     assert not th.is_alive() and result["res"].status == "stopped"
     rows = _query(store, "SELECT state, t_s, value FROM alarms WHERE rule = 'lost'")
