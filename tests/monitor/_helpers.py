@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import socket
 import sqlite3
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,26 @@ def _free_port(kind=socket.SOCK_DGRAM):
 
 def _config():
     return MeasureConfig(target=TargetConfig(board=(3, 3)), scale=ScaleConfig(mm_per_px=SCALE))
+
+
+def send_when_listening(npy, url: str, start_receiver, listen_s: float = 1.0) -> None:
+    """Start the sender of ``npy`` to ``url``, wait until it is warm (Python and x264 loaded), then call
+    ``start_receiver()``, give it ``listen_s`` to listen, and let the sender go; return when it has sent
+    everything.  A receiver's idle clock then starts when the camera is ready: on a loaded machine the
+    sender's start-up alone outlasted a 1.5 s idle stop, and the monitor stopped before any frame."""
+    sender = subprocess.Popen(sender_cmd(npy, url, wait_for_go=True), stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert sender.stdout.readline().strip() == "ready", sender.stderr.read()
+        start_receiver()
+        time.sleep(listen_s)
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        _, err = sender.communicate(timeout=60)
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+    assert sender.returncode == 0, err
 
 
 def sender_cmd(npy, url: str, *, wait_for_go: bool = False) -> list[str]:

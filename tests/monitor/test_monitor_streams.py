@@ -19,7 +19,7 @@ import numpy as np
 
 from optivib.cli.main import main
 from optivib.monitor import MonitorOptions, load_monitor_config, run_monitor
-from _helpers import FPS, _config, _free_port, _query, _samples, sender_cmd
+from _helpers import FPS, _config, _free_port, _query, _samples, send_when_listening, sender_cmd
 
 
 def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
@@ -31,22 +31,8 @@ def test_udp_mpegts_stream_from_a_real_sender(data, scene, tmp_path):
         result["res"] = run_monitor(f"udp://127.0.0.1:{port}", store, _config(),
                                     MonitorOptions(idle_stop_s=1.5, open_timeout_s=10, window_s=2.0))
 
-    # the camera is warm (Python and x264 loaded) before the monitor's idle clock starts: on a loaded machine
-    # the sender's start-up alone took longer than the 1.5 s idle stop, and the monitor stopped before any frame
-    sender = subprocess.Popen(sender_cmd(str(data["npy"]), f"udp://127.0.0.1:{port}?pkt_size=1316", wait_for_go=True),
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert sender.stdout.readline().strip() == "ready", sender.stderr.read()
-        th = threading.Thread(target=monitor, daemon=True)
-        th.start()
-        time.sleep(1.0)  # the monitor listens before the camera starts sending
-        sender.stdin.write("go\n")
-        sender.stdin.flush()
-        _, err = sender.communicate(timeout=60)
-    finally:
-        if sender.poll() is None:
-            sender.kill()
-    assert sender.returncode == 0, err
+    th = threading.Thread(target=monitor, daemon=True)
+    send_when_listening(str(data["npy"]), f"udp://127.0.0.1:{port}?pkt_size=1316", th.start)
     th.join(30)
     assert not th.is_alive()
     res = result["res"]
@@ -118,22 +104,8 @@ def test_a_lost_alarm_is_raised_while_the_stream_is_down(data, tmp_path):
                                     MonitorOptions(idle_stop_s=3.0, open_timeout_s=10), alarms=mc.alarms)
 
     np.save(tmp_path / "short.npy", data["frames"][:100])
-    # warm before the monitor's idle clock starts (see test_udp_mpegts_stream_from_a_real_sender)
-    sender = subprocess.Popen(sender_cmd(str(tmp_path / "short.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316",
-                                         wait_for_go=True),
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert sender.stdout.readline().strip() == "ready", sender.stderr.read()
-        th = threading.Thread(target=monitor, daemon=True)
-        th.start()
-        time.sleep(1.0)
-        sender.stdin.write("go\n")
-        sender.stdin.flush()
-        _, err = sender.communicate(timeout=60)
-    finally:
-        if sender.poll() is None:
-            sender.kill()
-    assert sender.returncode == 0, err
+    th = threading.Thread(target=monitor, daemon=True)
+    send_when_listening(str(tmp_path / "short.npy"), f"udp://127.0.0.1:{port}?pkt_size=1316", th.start)
     th.join(30)
     assert not th.is_alive() and result["res"].status == "stopped"
     rows = _query(store, "SELECT state, t_s, value FROM alarms WHERE rule = 'lost'")
