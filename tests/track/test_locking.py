@@ -295,6 +295,24 @@ def test_edge_phase_coherence_is_the_weighted_phasor_of_the_edges():
                            np.zeros((1, 2)), noise_sigma=2.0)[0]
         c = edge_phase_coherence(img[16:112, 16:112])
         assert np.all((c >= lo) & (c <= hi)), (pitch, c)
+    # over a period of 2 px (a colour lattice's): steps 1 px apart are opposite, 2 px apart alike
+    assert edge_phase_coherence(edges(20.0, 51.0), period_px=2.0)[0] == pytest.approx(0.0, abs=0.02)
+    assert edge_phase_coherence(edges(20.0, 52.0, 80.0), period_px=2.0)[0] == pytest.approx(1.0, abs=1e-6)
+    assert edge_phase_coherence(edges(20.0, 50.5), period_px=2.0)[0] == pytest.approx(np.sqrt(0.5), abs=0.03)
+
+
+def test_edges_at_one_phase_of_a_colour_lattice_take_the_disagreement_into_sigma(caplog):
+    """Bayer on squares of 20.2 px: the edges spread over the phases of 1 px (coherence 0.15 / 0.06) but
+    sit near one of the lattice's 2 px (0.65, equal weights: |sum_k exp(i pi 20.2 k)| / 5), so its locking
+    does not average out: the 0.15 px motion was 2.7 / 3.4 x its bound with std(e/sigma) 2.20 / 2.71 and
+    no warning.  The two registrations' disagreement (3.6 % of the motion) now enters sigma and the
+    warning names it: std(e/sigma) measured 0.91 / 1.71 (y still too small: the reported registration's
+    scale error is 4.2 % there; the issue's goal is not met)."""
+    with caplog.at_level(logging.WARNING, logger="optivib.track._locking"):
+        case = _case("checkerboard", "bayer+gauss0.5", "small", 2.0, board_pitch_px=20.2)
+    assert "% of the displacement" in caplog.text and "disagree" in caplog.text, caplog.text
+    assert np.all(case.honesty < 2.0), case  # was 2.20 / 2.71
+    assert case.honesty[0] <= HONESTY[1], case
 
 
 def test_small_motion_bound_scaled_by_the_edges_phase_spread(caplog):

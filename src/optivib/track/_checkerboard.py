@@ -327,6 +327,7 @@ class _Tracker:
         # the edges measured on frame 0 size the pre-filter (the warm-up registers with it); once the
         # warm-up has averaged an unfiltered template, measure_edges measures them again there
         self.edge_phase_coherence = edge_phase_coherence(self.T)
+        self.lattice_coherence = edge_phase_coherence(self.T, period_px=2.0)  # a colour lattice's period
         if prefilter_sigma_px == "auto":
             self.edge_sigma_px = self.prefilter_edge_sigma_px = _edge_sigma_px(self.T)
             target = _blur_target_px(self.edge_sigma_px, self.edge_phase_coherence)
@@ -424,6 +425,7 @@ class _Tracker:
         if np.isfinite(self.edge_sigma_px):
             self.edge_sigma_px = _edge_sigma_px(T)
         self.edge_phase_coherence = edge_phase_coherence(T)
+        self.lattice_coherence = edge_phase_coherence(T, period_px=2.0)
 
     def resample_back(self, img: np.ndarray, org: np.ndarray, res: _FrameResult,
                       raw: bool = False) -> np.ndarray | None:
@@ -868,6 +870,7 @@ class CheckerboardTracker(FrameTracker):
                         prefilter_sigma_px=0.0 if raw else tr.prefilter, edge_sigma_px=tr.edge_sigma_px,
                         prefilter_edge_sigma_px=tr.prefilter_edge_sigma_px,
                         edge_phase_coherence=[float(c) for c in tr.edge_phase_coherence],
+                        edge_phase_coherence_2px=[float(c) for c in tr.lattice_coherence],
                         reference_frame=self.reference_frame, elapsed_s=elapsed)
         n = tr.n
         uv = np.array([r.valid for r in results], bool)

@@ -298,7 +298,7 @@ def a_priori_locking_px(edge_sigma_px: float) -> float:
     return float(np.exp(-2.0 * np.pi ** 2 * edge_sigma_px ** 2) / np.pi)
 
 
-def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarray:
+def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25, period_px: float = 1.0) -> np.ndarray:
     """How much of one edge's pixel locking survives in the estimate of a whole target, per axis (x, y).
 
     A target's estimate weighs its edges by their gradient energy, and each edge's locking is a periodic
@@ -312,6 +312,9 @@ def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarr
     ``rel_threshold`` of its largest value, at the vertex of the parabola through the logarithms of the
     maximum and its neighbours (a Gaussian peak; biased by the sampling as any sub-pixel estimate, but
     alike for edges at one phase), each weighted by its squared gradient summed over 5 px.
+    ``period_px``: the locking's period; 2 for a colour lattice's (Bayer), whose locking also has a period
+    of 2 px, and edges that spread over the phases of 1 px can sit at one phase of 2 px (squares of 20.2 px:
+    0.15 / 0.06 of 1 px, 0.65 of 2 px, where a colour lattice's small motion was 2.7 / 3.4 x its bound).
     Returns ``(2,)``; NaN for an axis without edges.
     """
     from scipy import ndimage
@@ -332,7 +335,7 @@ def edge_phase_coherence(T: np.ndarray, rel_threshold: float = 0.25) -> np.ndarr
         delta = np.where(curv < 0, 0.5 * (l - r) / np.where(curv < 0, curv, -1.0), 0.0)
         pos = np.nonzero(peak)[1] + 1.0 + np.clip(delta, -0.5, 0.5)
         w = ndimage.uniform_filter1d(g ** 2, 5, axis=1, mode="constant")[:, 1:-1][peak]  # the edge's energy
-        out[ax] = float(np.abs(np.sum(w * np.exp(2j * np.pi * pos))) / np.sum(w))
+        out[ax] = float(np.abs(np.sum(w * np.exp(2j * np.pi * pos / period_px))) / np.sum(w))
     return out
 
 
@@ -536,7 +539,8 @@ def _axis_sigma(cov: np.ndarray, ax: int) -> np.ndarray:
 
 
 def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
-                          phase_coherence=None, lower_sigma: bool = False, disagreement=None) -> Tracks:
+                          phase_coherence=None, lower_sigma: bool = False, disagreement=None,
+                          lattice_coherence=None) -> Tracks:
     """The record's own pixel-locking bias removed from ``tracks`` (see the module docstring).
 
     ``settings["pixel_locking"]`` records, per axis: whether the phases were covered (``observable``),
@@ -553,7 +557,11 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     ``disagreement``: per axis, how much this registration and another of the same frames that locks
     differently disagree per px of motion, ``[[slope, se], ...]`` (:func:`registration_disagreement`);
     on a small motion that the record cannot measure, a disagreement the a-priori bound cannot explain
-    is put into sigma instead (see the module docstring).
+    is put into sigma instead (see the module docstring).  ``lattice_coherence``: per axis, the edges'
+    coherence over the phases of 2 px (:func:`edge_phase_coherence` with ``period_px=2``; None: not
+    known): a colour lattice's locking, of period 2 px, does not average out over edges that sit at one of
+    its phases, so where either coherence is high the edges count as at one phase (for the disagreement,
+    sigma lowered to the scatter, the warning) - not for the a-priori bound, which is an optics' of 1 px.
     """
     k = np.asarray(tracks.frame, float)
     tv = np.asarray(tracks.target_valid, bool) & np.all(np.isfinite(tracks.target_dxy_px), axis=1)
@@ -571,6 +579,9 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     pref = np.asarray(tracks.point_ref_xy_px, float)
     D0, PD0 = D.copy(), PD.copy()  # the other axis' positions, as measured
     coh = np.ones(2) if phase_coherence is None else np.where(np.isfinite(phase_coherence), phase_coherence, 1.0)
+    # at one phase of 1 px or of a colour lattice's 2 px
+    at_one = coh if lattice_coherence is None else np.maximum(
+        coh, np.where(np.isfinite(lattice_coherence), lattice_coherence, 0.0))
     axes, sys_rms = [], []
     for ax in range(2):
         ox = 1 - ax
@@ -617,7 +628,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
             # lowered to it too where no locking hides in that smooth motion: none was found over every phase,
             # or the edges' phases spread so that it averages out (a registration's sigma, from its residual,
             # also holds the template's misfit at other phases, which then costs the position nothing)
-            free = insignificant or (not entry["observable"] and phase_coherence is not None and coh[ax] < _COHERENT)
+            free = insignificant or (not entry["observable"] and phase_coherence is not None
+                                     and at_one[ax] < _COHERENT)
             scale = _record_scatter(k[tv], x, s, lower_sigma or free)
             if scale is not None:
                 _scale_axis(C, tv, ax, scale, entry, "scatter about a smooth fit of the motion")
@@ -628,6 +640,8 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
     known_blur = edge_sigma_px is not None and np.isfinite(edge_sigma_px)
     if phase_coherence is not None:
         info["edge_phase_coherence"] = [float(c) for c in coh]
+    if lattice_coherence is not None:
+        info["edge_phase_coherence_2px"] = [float(c) for c in lattice_coherence]
     span = "/".join(f"{a['span_px']:.2g}" for a in axes)
     bounded = []  # the axes whose added bias is large enough to be said in the warning
     how = f"edge blur {edge_sigma_px:.2f} px" if known_blur else ""
@@ -647,7 +661,7 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
         small = np.isfinite(g) and axes[ax]["span_px"] < _MIN_PERIODS
         if small:
             axes[ax].update(disagreement_per_px=g, disagreement_se_per_px=se)
-        if small and coh[ax] > _COHERENT:
+        if small and at_one[ax] > _COHERENT:
             # a small motion's locking is a scale error (a slope g): |g d| relative to the reference, at most
             # that of a sinusoidal phase function of slope g (amplitude g / 2 pi) anywhere
             var_g = np.minimum(np.abs(g * D[tv, ax]), abs(g) / np.pi) ** 2
@@ -677,14 +691,14 @@ def correct_pixel_locking(tracks: Tracks, *, edge_sigma_px: float | None = None,
                     "record a motion over every sub-pixel phase)" if disagree else "")
     # small motions only: one over many pixels that the spline cannot follow meets the locking as an error
     # of a few mpx at most, not as a bias of a few per cent of the motion (that is left to the info line)
-    coherent = [ax for ax in unmeasured if phase_coherence is not None and coh[ax] > _COHERENT
+    coherent = [ax for ax in unmeasured if phase_coherence is not None and at_one[ax] > _COHERENT
                 and axes[ax]["span_px"] < _MIN_PERIODS and ax not in bounded]  # 1.5 periods of the 1 px harmonics
     if coherent and known_blur and edge_sigma_px < ALIASING_EDGE_PX:
         # edges that look blurred enough for the a-priori bound to be negligible, all at one phase: the
         # locking neither averages out over the edges nor shows in the record, and a camera that filtered
         # after sampling (a discrete kernel, demosaicing) can have a large one (see the module docstring)
         axs = "/".join("xy"[ax] for ax in coherent)
-        cs = "/".join(f"{coh[ax]:.2f}" for ax in coherent)
+        cs = "/".join(f"{at_one[ax]:.2f}" for ax in coherent)
         line = (f"pixel locking not measurable from this record and not averaged out over the edges along {axs} "
                 f"(edge phase coherence {cs}): sigma assumes band-limited optics")
         info["warning"] = info["warning"] + "; " + line if "warning" in info else line

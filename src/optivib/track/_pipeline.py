@@ -176,6 +176,7 @@ def finish_trackers(trackers: Sequence[FrameTracker], truncated: bool, message: 
     def corrected(t, tr, disagreement=None):
         return correct_pixel_locking(t, edge_sigma_px=t.settings.get("edge_sigma_px"),
                                      phase_coherence=t.settings.get("edge_phase_coherence"),
+                                     lattice_coherence=t.settings.get("edge_phase_coherence_2px"),
                                      lower_sigma=tr.independent_frames, disagreement=disagreement)
 
     out = []
