@@ -83,7 +83,11 @@ and named in the warning.  It is a measured size, not the reported registration'
 discrete kernel that is 2.8 / 0.4 % (x / y) where the two disagree by 3.6 / 1.7 %, on Bayer 3.4 / 5.9 %
 against 3.8 / 3.5 %.  Where the edges spread over the phases the filtered registration's locking averages
 out far more than the unfiltered one's (Bayer on a board of 20.4 px squares: they disagree by 4-5 % while
-the reported one is within 1.3 x its bound), and the disagreement is not used.
+the reported one is within 1.3 x its bound), and the disagreement is not used.  A colour lattice's locking
+also has a period of 2 px, and edges spread over the phases of 1 px can sit at one of its phases (squares
+of 20.2 px: coherence 0.15 / 0.06 over 1 px, 0.65 over 2 px, Bayer's small motion 2.7 / 3.4 x its bound
+with std(e/sigma) 2.2 / 2.7 and no warning when only 1 px counted); so where the tracker gives the
+coherence over 2 px too, either over 0.5 counts as at one phase (0.91 / 1.71 there, warned).
 
 References
 ----------
