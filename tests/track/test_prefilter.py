@@ -7,10 +7,9 @@ Ground truth: the image-model family's own renderer (:mod:`optivib.synth._optics
 import numpy as np
 import pytest
 
-from optivib.evaluate._psf import FPS_HZ, MOTIONS, _scene, psf_case
-from optivib.io import Frame
-from optivib.synth._optics import IMAGE_MODELS, clean_frames, render_model
-from optivib.track import CheckerboardTracker, Reason, Tracks, run_trackers
+from optivib.evaluate._psf import psf_case
+from optivib.synth._optics import IMAGE_MODELS
+from optivib.track import Reason, Tracks
 from optivib.track._prefilter import choose_registration
 
 MODELS = {m.name: m for m in IMAGE_MODELS}
@@ -18,13 +17,12 @@ N = 240
 HONESTY = (0.8, 1.25)
 
 
-def _choice(name: str, motion: str, **kw) -> dict:
-    scene, shape = _scene("checkerboard", 0)
-    offsets = MOTIONS[motion](N, FPS_HZ)
-    frames = render_model(scene, MODELS[name], shape, offsets, noise_sigma=2.0, seed=0,
-                          clean=clean_frames(scene, MODELS[name], shape, offsets), fps_hz=FPS_HZ)
-    video = [Frame(index=k, t_s=k / FPS_HZ, image=np.ascontiguousarray(f)) for k, f in enumerate(frames)]
-    return run_trackers(video, [CheckerboardTracker((3, 3), **kw)])[0][0].settings
+def _case(name: str, motion: str, **tracker_kw):
+    return psf_case("checkerboard", MODELS[name], motion, 2.0, n_frames=N, tracker_kw=tracker_kw)
+
+
+def _choice(name: str, motion: str, **tracker_kw) -> dict:
+    return _case(name, motion, **tracker_kw).settings[0]
 
 
 def test_band_limited_sharpened_camera_gets_the_unfiltered_registration():
@@ -32,10 +30,10 @@ def test_band_limited_sharpened_camera_gets_the_unfiltered_registration():
     with it alone, the benchmark before).  Over every phase the record takes the unfiltered registration by
     its scatter after the locking correction.  Goal of the issue for band-limited images: 1.2 x (measured
     1.00 / 1.03)."""
-    info = _choice("gauss0.7+sharpen", "large")["prefilter_choice"]
+    case = _case("gauss0.7+sharpen", "large")
+    info = case.settings[0]["prefilter_choice"]
     assert info["chosen"] == "unfiltered", info
     assert sum(np.square(info["unfiltered_rms_px"])) < sum(np.square(info["prefiltered_rms_px"]))
-    case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "large", 2.0, n_frames=N)
     assert np.all(case.ratio <= 1.2), case
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 
@@ -59,10 +57,10 @@ def test_a_small_motion_on_which_the_two_agree_gets_the_one_that_scatters_less()
     the motion (under 0.5 % with three standard errors), so neither locks more by a bias that matters, and the
     unfiltered one scatters less.  Goal of the issue for band-limited images: 1.2 x the bound (measured
     1.12 / 1.02, with the filter 1.22 / 1.19); std(e/sigma) measured 1.04 / 0.96."""
-    info = _choice("gauss0.7+sharpen", "small")["prefilter_choice"]
+    case = _case("gauss0.7+sharpen", "small")
+    info = case.settings[0]["prefilter_choice"]
     assert info["chosen"] == "unfiltered" and "agree in scale" in info["method"], info
     assert np.all(np.abs(info["disagreement_per_px"]) < 0.005), info
-    case = psf_case("checkerboard", MODELS["gauss0.7+sharpen"], "small", 2.0, n_frames=N)
     assert np.all(case.ratio <= 1.2), case
     assert np.all((case.honesty >= HONESTY[0]) & (case.honesty <= HONESTY[1])), case
 

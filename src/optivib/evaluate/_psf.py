@@ -55,6 +55,8 @@ class PsfCase:
     # the tracker's two registrations' disagreement per px of motion where it measured one (run.json), per axis
     scale_error: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     disagreement_per_px: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    # each target's ``Tracks.settings`` (the tracker's choices and the record's locking report; not in as_dict)
+    settings: tuple = ()
 
     def as_dict(self) -> dict:
         return {"tracker": self.tracker, "model": self.model, "motion": self.motion,
@@ -179,4 +181,4 @@ def psf_case(tracker: str, model: ImageModel, motion: str, noise_sigma: float, *
     return PsfCase(tracker, model.name, motion, float(noise_sigma), np.sqrt(np.mean(np.square(rms_all), axis=0)),
                    np.sqrt(np.mean(np.square(crlb_all), axis=0)), ratio, honesty, float(np.mean(valid)),
                    np.nanmax(np.array(sysm), axis=0) if np.isfinite(sysm).any() else np.full(2, np.nan),
-                   np.mean(scale, axis=0), dis_mean)
+                   np.mean(scale, axis=0), dis_mean, tuple(tr.settings for tr in tracks))
